@@ -38,7 +38,7 @@ class SeedTree:
 
     def integer(self, purpose: str, member: int | None = None) -> int:
         """A 63-bit integer seed for libraries that take one (envs, torch)."""
-        return int(self.seed_sequence(purpose, member).generate_state(2, np.uint32).view(np.uint64)[0] >> 1)
+        return int(self.seed_sequence(purpose, member).generate_state(1, np.uint64)[0]) >> 1
 
     def torch(self, purpose: str, member: int | None = None) -> torch.Generator:
         """A fresh CPU torch Generator for ``purpose`` (and ``member``)."""

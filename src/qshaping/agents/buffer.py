@@ -1,0 +1,81 @@
+"""Replay buffers of a population: one ring buffer per member, stored as arrays with a leading member dim.
+
+Members step in lockstep, so all buffers always hold the same number of transitions; each member samples
+its own minibatch indices from its own generator. ``terminated`` (not ``truncated``) is stored: TD targets
+bootstrap through time-limit truncation and stop at termination.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+
+FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated")
+
+
+class PopulationReplayBuffer:
+    """``P`` ring buffers of capacity ``capacity``; actions are stored in the agent's [-1, 1] scale."""
+
+    def __init__(self, n_members: int, capacity: int, obs_dim: int, act_dim: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
+        self.n_members, self.capacity = n_members, capacity
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.obs = np.zeros((n_members, capacity, obs_dim), np.float32)
+        self.actions = np.zeros((n_members, capacity, act_dim), np.float32)
+        self.rewards = np.zeros((n_members, capacity), np.float32)
+        self.next_obs = np.zeros((n_members, capacity, obs_dim), np.float32)
+        self.terminated = np.zeros((n_members, capacity), np.float32)
+        self.pos = 0  # next write index
+        self.size = 0  # number of valid transitions (same for every member)
+
+    def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_obs: np.ndarray,
+            terminated: np.ndarray) -> None:
+        """Store one transition per member; every argument has a leading member dim of size ``P``."""
+        i = self.pos
+        self.obs[:, i] = obs
+        self.actions[:, i] = actions
+        self.rewards[:, i] = rewards
+        self.next_obs[:, i] = next_obs
+        self.terminated[:, i] = terminated
+        self.pos = (self.pos + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, batch_size: int, generators: Sequence[np.random.Generator]) -> dict[str, torch.Tensor]:
+        """One minibatch per member, indices drawn from that member's generator; tensors of shape (P, B, ...)."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        idx = np.stack([g.integers(0, self.size, size=batch_size) for g in generators])
+        rows = np.arange(self.n_members)[:, None]
+        return {name: torch.from_numpy(getattr(self, name)[rows, idx]) for name in FIELDS}
+
+    def states(self, member: int) -> np.ndarray:
+        """All observations stored for one member, oldest first (e.g. to hand to a heuristic program)."""
+        if self.size < self.capacity:
+            return self.obs[member, :self.size].copy()
+        return np.concatenate([self.obs[member, self.pos:], self.obs[member, :self.pos]])
+
+    def select(self, index: Sequence[int]) -> None:
+        """Keep (and reorder) the buffers of members ``index``."""
+        index = np.asarray(index, dtype=np.int64)
+        for name in FIELDS:
+            setattr(self, name, getattr(self, name)[index].copy())
+        self.n_members = len(index)
+
+    def state_dict(self) -> dict:
+        """Only the filled part, so checkpoints scale with what was collected, not with capacity."""
+        n = self.size
+        return {"pos": self.pos, "size": n, "capacity": self.capacity, "n_members": self.n_members,
+                **{name: torch.from_numpy(np.ascontiguousarray(getattr(self, name)[:, :n])) for name in FIELDS}}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore from :meth:`state_dict` (capacity and member count must match)."""
+        if state["capacity"] != self.capacity or state["n_members"] != self.n_members:
+            raise ValueError(f"buffer checkpoint has capacity {state['capacity']} x {state['n_members']} members, "
+                             f"this buffer {self.capacity} x {self.n_members}")
+        n = state["size"]
+        for name in FIELDS:
+            getattr(self, name)[:, :n] = state[name].numpy()
+        self.pos, self.size = state["pos"], n

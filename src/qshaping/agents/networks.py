@@ -1,0 +1,71 @@
+"""Population-stacked MLPs: every weight has a leading member dimension ``P``.
+
+One forward pass of ``P`` members is one batched matmul per layer (``torch.baddbmm``), so a population costs
+about what one agent costs on hardware with spare parallelism. Each member is initialised from its own torch
+generator, exactly as ``torch.nn.Linear`` would initialise it (U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights
+and biases), so member ``i`` of a population equals a single agent built with member ``i``'s generator.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import nn
+
+
+class StackedLinear(nn.Module):
+    """``P`` independent linear layers: ``y[p] = x[p] @ W[p] + b[p]`` for ``x`` of shape (P, B, in)."""
+
+    def __init__(self, n_members: int, fan_in: int, fan_out: int, generators: Sequence[torch.Generator]) -> None:
+        super().__init__()
+        if len(generators) != n_members:
+            raise ValueError(f"need one generator per member ({n_members}), got {len(generators)}")
+        bound = 1.0 / math.sqrt(fan_in)
+        w = torch.empty(n_members, fan_in, fan_out)
+        b = torch.empty(n_members, 1, fan_out)
+        for p, g in enumerate(generators):
+            # Same distribution as nn.Linear's default init; drawn member by member from its own stream.
+            w[p].uniform_(-bound, bound, generator=g)
+            b[p].uniform_(-bound, bound, generator=g)
+        self.weight = nn.Parameter(w)
+        self.bias = nn.Parameter(b)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class StackedMLP(nn.Module):
+    """ReLU MLP with stacked members; optional ``tanh`` on the output (the actor's squashing)."""
+
+    def __init__(self, n_members: int, sizes: Sequence[int], generators: Sequence[torch.Generator],
+                 tanh_output: bool = False) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(
+            StackedLinear(n_members, i, o, generators) for i, o in zip(sizes[:-1], sizes[1:]))
+        self.tanh_output = tanh_output
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = torch.relu(x)
+        return torch.tanh(x) if self.tanh_output else x
+
+
+def select_members(module: nn.Module, index: torch.Tensor) -> None:
+    """Keep (and reorder) the members ``index`` of every stacked parameter of ``module``, in place."""
+    for layer in module.modules():
+        if isinstance(layer, StackedLinear):
+            layer.weight = nn.Parameter(layer.weight.detach()[index].clone())
+            layer.bias = nn.Parameter(layer.bias.detach()[index].clone())
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Polyak averaging: ``target <- tau * source + (1 - tau) * target``."""
+    with torch.no_grad():
+        t_params = list(target.parameters())
+        s_params = list(source.parameters())
+        torch._foreach_mul_(t_params, 1.0 - tau)
+        torch._foreach_add_(t_params, s_params, alpha=tau)

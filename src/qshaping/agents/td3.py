@@ -1,0 +1,195 @@
+"""TD3 (Fujimoto et al., 2018) for a population of ``P`` members with stacked weights.
+
+The whole update is :meth:`PopulationTD3.update`, top to bottom, next to its equations. With
+``TD3Config.ddpg()`` the same code is DDPG (one critic, no target smoothing, actor every step).
+Members never interact: every loss is a sum over members of per-member means, so each member's gradient is
+exactly its own, and member ``i`` of a population computes what a single agent with member ``i``'s
+generators computes. Actions live in [-1, 1]; :class:`ActionScaler` maps them to the env's native box.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from qshaping.agents.networks import StackedMLP, select_members, soft_update
+from qshaping.config import TD3Config
+
+
+class ActionScaler:
+    """Maps the agent's [-1, 1] actions to the native box [low, high] and back."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
+        self.low = np.asarray(low, np.float32)
+        self.high = np.asarray(high, np.float32)
+        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)) and np.all(self.high > self.low)):
+            raise ValueError(f"action bounds must be finite with high > low, got {self.low} .. {self.high}")
+
+    def to_native(self, a: np.ndarray) -> np.ndarray:
+        return (self.low + (np.asarray(a, np.float32) + 1.0) * 0.5 * (self.high - self.low)).astype(np.float32)
+
+    def to_unit(self, a: np.ndarray) -> np.ndarray:
+        return np.clip(2.0 * (np.asarray(a, np.float32) - self.low) / (self.high - self.low) - 1.0, -1.0, 1.0)
+
+
+class ObsScaler(nn.Module):
+    """Fixed affine map of observations to [-1, 1] on dimensions with finite bounds; identity elsewhere.
+
+    MountainCarContinuous's velocity lives in +-0.07: without this the critic cannot tell actions apart
+    (see docs/DEVIATIONS.md). Bounds wider than ``max_span`` are treated as unbounded.
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, enabled: bool = True, max_span: float = 1e3) -> None:
+        super().__init__()
+        low = np.asarray(low, np.float64)
+        high = np.asarray(high, np.float64)
+        finite = enabled & np.isfinite(low) & np.isfinite(high) & (high - low > 0) & (high - low <= max_span)
+        scale = np.where(finite, 2.0 / np.where(finite, high - low, 1.0), 1.0)
+        shift = np.where(finite, -1.0 - low * scale, 0.0)
+        self.register_buffer("scale", torch.as_tensor(scale, dtype=torch.float32))
+        self.register_buffer("shift", torch.as_tensor(shift, dtype=torch.float32))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs * self.scale + self.shift
+
+
+class PopulationTD3(nn.Module):
+    """Actor, twin critics and their targets for ``P`` members, plus one Adam per network (stacked)."""
+
+    def __init__(self, cfg: TD3Config, obs_dim: int, act_dim: int, init_generators: Sequence[torch.Generator],
+                 obs_low: np.ndarray, obs_high: np.ndarray) -> None:
+        super().__init__()
+        self.cfg, self.obs_dim, self.act_dim = cfg, obs_dim, act_dim
+        self.n_members = len(init_generators)
+        P, h = self.n_members, list(cfg.hidden)
+        self.obs_scaler = ObsScaler(obs_low, obs_high, enabled=cfg.scale_observations)
+        self.actor = StackedMLP(P, [obs_dim, *h, act_dim], init_generators, tanh_output=True)
+        self.q1 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators)
+        self.q2 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators) if cfg.twin_critics else None
+        self.actor_target = copy.deepcopy(self.actor)
+        self.q1_target = copy.deepcopy(self.q1)
+        self.q2_target = copy.deepcopy(self.q2) if cfg.twin_critics else None
+        self._make_optimizers()
+        self.n_updates = 0
+
+    # -- helpers ---------------------------------------------------------------------------------------
+    def critics(self) -> list[StackedMLP]:
+        return [q for q in (self.q1, self.q2) if q is not None]
+
+    def _critic_params(self) -> list[nn.Parameter]:
+        return [p for q in self.critics() for p in q.parameters()]
+
+    def _make_optimizers(self) -> None:
+        fused = self.cfg.fused_adam
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.cfg.actor_lr, fused=fused)
+        self.critic_opt = torch.optim.Adam(self._critic_params(), lr=self.cfg.critic_lr, fused=fused)
+
+    def q_values(self, obs: torch.Tensor, actions: torch.Tensor, target: bool = False) -> list[torch.Tensor]:
+        """Each critic's Q(s, a) for (P, B, .) inputs, as (P, B) tensors."""
+        x = torch.cat([self.obs_scaler(obs), actions], dim=-1)
+        nets = [self.q1_target, self.q2_target] if target else [self.q1, self.q2]
+        return [q(x).squeeze(-1) for q in nets if q is not None]
+
+    def policy(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
+        """mu(s) in [-1, 1] for (P, B, obs_dim) observations."""
+        return (self.actor_target if target else self.actor)(self.obs_scaler(obs))
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actions in [-1, 1] for one observation per member: (P, obs_dim) -> (P, act_dim)."""
+        o = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(1)
+        return self.policy(o).squeeze(1).numpy()
+
+    # -- the TD3 update --------------------------------------------------------------------------------
+    def critic_loss(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator]
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-member TD loss (P,) and the Q1 estimates, for a batch of shape (P, B, ...)."""
+        cfg = self.cfg
+        with torch.no_grad():
+            # Target policy smoothing: a' = clip(mu'(s') + clip(eps, -c, c), -1, 1), eps ~ N(0, sigma^2)
+            next_a = self.policy(batch["next_obs"], target=True)
+            if cfg.target_policy_noise > 0:
+                eps = torch.stack([torch.randn(next_a.shape[1:], generator=g) for g in noise_generators])
+                eps = (eps * cfg.target_policy_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+                next_a = (next_a + eps).clamp(-1.0, 1.0)
+            # Clipped double Q: y = r + gamma * (1 - terminated) * min_i Q'_i(s', a')
+            next_q = torch.stack(self.q_values(batch["next_obs"], next_a, target=True)).min(dim=0).values
+            y = batch["rewards"] + cfg.gamma * (1.0 - batch["terminated"]) * next_q
+        qs = self.q_values(batch["obs"], batch["actions"])
+        # L(theta_i) = E[(Q_i(s, a) - y)^2], a mean per member, summed over critics
+        loss = sum(((q - y) ** 2).mean(dim=1) for q in qs)
+        return loss, qs[0]
+
+    def actor_loss(self, obs: torch.Tensor) -> torch.Tensor:
+        """Per-member deterministic policy gradient loss (P,): -E[Q1(s, mu(s))]."""
+        q1 = self.q_values(obs, self.policy(obs))[0]
+        return -q1.mean(dim=1)
+
+    def update(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator]) -> dict[str, np.ndarray]:
+        """One TD3 gradient step for every member; the actor and targets move every ``policy_delay`` steps."""
+        cfg = self.cfg
+        critic_loss, q1 = self.critic_loss(batch, noise_generators)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.sum().backward()  # sum over members: each member's gradient is its own mean's
+        self.critic_opt.step()
+        self.n_updates += 1
+        out = {"critic_loss": critic_loss.detach().numpy(), "q1_mean": q1.detach().mean(dim=1).numpy()}
+        if self.n_updates % cfg.policy_delay == 0:
+            actor_loss = self.actor_loss(batch["obs"])
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.sum().backward()
+            self.actor_opt.step()
+            self.update_targets()
+            out["actor_loss"] = actor_loss.detach().numpy()
+        return out
+
+    def update_targets(self) -> None:
+        """theta' <- tau * theta + (1 - tau) * theta' for the actor and each critic."""
+        soft_update(self.actor_target, self.actor, self.cfg.tau)
+        soft_update(self.q1_target, self.q1, self.cfg.tau)
+        if self.q2 is not None:
+            soft_update(self.q2_target, self.q2, self.cfg.tau)
+
+    # -- population surgery ----------------------------------------------------------------------------
+    def select(self, index: Sequence[int]) -> None:
+        """Keep (and reorder) members ``index``: networks, targets and Adam moments alike."""
+        idx = torch.as_tensor(list(index), dtype=torch.long)
+        old = {"actor": (self.actor_opt, list(self.actor.parameters())),
+               "critic": (self.critic_opt, self._critic_params())}
+        saved = {k: [opt.state.get(p, {}) for p in params] for k, (opt, params) in old.items()}
+        for net in (self.actor, self.actor_target, self.q1, self.q1_target, self.q2, self.q2_target):
+            if net is not None:
+                select_members(net, idx)
+        self.n_members = len(idx)
+        self._make_optimizers()
+        new = {"actor": (self.actor_opt, list(self.actor.parameters())),
+               "critic": (self.critic_opt, self._critic_params())}
+        for k, (opt, params) in new.items():
+            for p, st in zip(params, saved[k]):
+                if st:
+                    opt.state[p] = {n: (v[idx].clone() if v.dim() > 0 else v.clone()) for n, v in st.items()}
+
+    def member_state(self, member: int) -> dict[str, torch.Tensor]:
+        """A copy of one member's network weights (for inspection or export)."""
+        return {name: t[member].detach().clone() for name, t in self.state_dict().items()
+                if t.dim() > 0 and t.shape[0] == self.n_members and not name.startswith("obs_scaler")}
+
+    def full_state(self) -> dict:
+        """Networks, targets, optimiser moments and the update counter (for checkpoints)."""
+        return {"nets": self.state_dict(), "actor_opt": self.actor_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict(), "n_updates": self.n_updates,
+                "n_members": self.n_members}
+
+    def load_full_state(self, state: dict) -> None:
+        """Restore from :meth:`full_state`; the member count must already match (use :meth:`select` first)."""
+        if state["n_members"] != self.n_members:
+            raise ValueError(f"checkpoint has {state['n_members']} members, agent has {self.n_members}")
+        self.load_state_dict(state["nets"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.n_updates = state["n_updates"]

@@ -1,0 +1,176 @@
+"""Command line: ``qshaping tasks | train | demo | heuristics ...``.
+
+Errors users can fix (unknown task, bad config, a folder that is not a run) print one ``error:`` line and
+exit with status 2; they never touch an existing run's data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+from qshaping.config import ConfigError, EvalConfig, RunConfig, TD3Config
+from qshaping.tasks import TaskError, get_task, task_ids
+
+USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, TaskError, FileNotFoundError)
+
+
+def _set_threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(max(1, n))
+
+
+# -- tasks -----------------------------------------------------------------------------------------------
+def cmd_tasks(args: argparse.Namespace) -> int:
+    """List every task, or describe one / print its configuration file."""
+    if args.describe:
+        task = get_task(args.describe)
+        print(task.description())
+        print(f"\nq_scale (magnitude of discounted returns, gamma 0.99): {task.q_scale:g}")
+        print(f"episode length limit: {task.max_episode_steps}; success key: {task.success_key}")
+        return 0
+    if args.config:
+        print(get_task(args.config).config_source())
+        return 0
+    print(f"{'task':28s} {'suite':10s} {'obs':>4s} {'act':>4s} {'budget':>8s} {'success':>8s}")
+    for tid in task_ids():
+        t = get_task(tid)
+        print(f"{t.id:28s} {t.suite:10s} {t.obs_dim:4d} {t.act_dim:4d} {t.default_steps:8d} "
+              f"{'yes' if t.success_key else '-':>8s}")
+    print("\nAny other Gymnasium id with Box spaces: --task gym:ID")
+    return 0
+
+
+# -- train -----------------------------------------------------------------------------------------------
+def add_run_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``train`` and anything that builds a RunConfig."""
+    p.add_argument("--task", default="Pendulum-v1")
+    p.add_argument("--method", default="td3", choices=RunConfig.METHODS)
+    p.add_argument("--steps", type=int, default=None, help="per-agent env steps (default: the task's budget)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--population", type=int, default=1)
+    p.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden layer sizes (default 256 256)")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--learning-starts", type=int, default=None)
+    p.add_argument("--eval-every", type=int, default=None)
+    p.add_argument("--eval-episodes", type=int, default=None)
+    p.add_argument("--checkpoint-every", type=int, default=0)
+
+
+def config_from_args(args: argparse.Namespace) -> RunConfig:
+    """Build a validated RunConfig from ``train`` options."""
+    task = get_task(args.task)  # unknown tasks fail here, before anything is created
+    td3_over = {k: v for k, v in {"hidden": tuple(args.hidden) if args.hidden else None,
+                                  "batch_size": args.batch_size, "learning_starts": args.learning_starts}.items()
+                if v is not None}
+    td3 = TD3Config.ddpg(**td3_over) if args.method == "ddpg" else TD3Config(**td3_over)
+    ev = EvalConfig(**{k: v for k, v in {"every": args.eval_every, "episodes": args.eval_episodes}.items()
+                       if v is not None})
+    return RunConfig(task=task.id, method=args.method, steps=args.steps or task.default_steps, seed=args.seed,
+                     population=args.population, td3=td3, eval=ev, checkpoint_every=args.checkpoint_every)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Train (or resume) one run and print where its results are."""
+    from qshaping.methods import events_for
+    from qshaping.run import RunError, Trainer, default_run_dir
+
+    _set_threads(args.threads)
+    try:
+        if args.resume:
+            trainer = Trainer.resume(Path(args.resume), events_for)
+            print(f"resuming {args.resume} at step {trainer.t}/{trainer.cfg.steps}", file=sys.stderr)
+        else:
+            cfg = config_from_args(args)
+            out = Path(args.out) if args.out else default_run_dir(cfg)
+            trainer = Trainer.create(cfg, out, events_for(cfg), argv=sys.argv)
+    except RunError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    trainer.train(progress=not args.no_progress)
+    print_run_summary(trainer.run_dir)
+    return 0
+
+
+def print_run_summary(run_dir: Path) -> None:
+    """Final evaluation of each member and where the files are."""
+    from qshaping.run import read_metrics
+
+    rows = read_metrics(run_dir)
+    if rows:
+        last = max(int(r["step"]) for r in rows)
+        final = [r for r in rows if int(r["step"]) == last]
+        rets = ", ".join(f"member {r['member']}: {float(r['return_mean']):.1f}" for r in final)
+        print(f"final evaluation at step {last}: {rets}")
+    print(f"run folder: {run_dir}  (metrics.csv, config.json, provenance.json, tb/, checkpoints/)")
+
+
+# -- demo ------------------------------------------------------------------------------------------------
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Train TD3 briefly on Pendulum-v1 (the embedded default) and print where the results are."""
+    from qshaping.methods import events_for
+    from qshaping.run import Trainer, default_run_dir
+
+    _set_threads(args.threads)
+    cfg = RunConfig(task="Pendulum-v1", method="td3", steps=args.steps, seed=0,
+                    td3=TD3Config(hidden=(64, 64), learning_starts=1000), eval=EvalConfig(every=2000, episodes=5))
+    out = Path(args.out) if args.out else default_run_dir(cfg, Path("runs/demo"))
+    trainer = Trainer.create(cfg, out, events_for(cfg), argv=sys.argv)
+    trainer.train(progress=True)
+    print_run_summary(out)
+    return 0
+
+
+# -- entry -----------------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    """The full argparse tree."""
+    parser = argparse.ArgumentParser(prog="qshaping", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("tasks", help="list the supported tasks")
+    p.add_argument("--describe", metavar="TASK", help="print a task's plain-language description")
+    p.add_argument("--config", metavar="TASK", help="print a task's configuration file")
+    p.set_defaults(fn=cmd_tasks)
+
+    p = sub.add_parser("train", help="train one run (or --resume one)")
+    add_run_options(p)
+    p.add_argument("--out", default=None, help="run folder (default runs/<task>-<method>-...)")
+    p.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue a killed run from its checkpoint")
+    p.add_argument("--threads", type=int, default=int(os.environ.get("QSHAPING_THREADS", "1")))
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(fn=cmd_train)
+
+    p = sub.add_parser("demo", help="a short run on the embedded default, printing where results are")
+    p.add_argument("--steps", type=int, default=10_000)
+    p.add_argument("--out", default=None)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(fn=cmd_demo)
+
+    try:
+        from qshaping.heuristics.commands import register as register_heuristics
+    except ImportError:
+        register_heuristics = None
+    if register_heuristics is not None:
+        register_heuristics(sub)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Entry point of the ``qshaping`` command."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.fn(args) or 0)
+    except USER_ERRORS as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; resume with `qshaping train --resume RUN_DIR`", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

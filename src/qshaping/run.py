@@ -1,0 +1,425 @@
+"""One run: a task, a population of TD3 members, a schedule of phases, and a self-contained run folder.
+
+The run folder holds everything needed to read or continue the run:
+
+```
+<run>/config.json        the RunConfig
+<run>/provenance.json    git commit, package versions, host, seed, command line
+<run>/metrics.csv        one row per member per evaluation (deterministic numbers only)
+<run>/events.jsonl       phases that ran (shaping, selection, ...) with their logs
+<run>/tb/                TensorBoard events
+<run>/checkpoints/       ckpt-<step>.pt (atomic writes) and latest.json
+<run>/status.json        running / complete
+```
+
+:class:`Trainer` drives the loop. Methods (Q-shaping, selection) plug in as :class:`Event` s at given
+per-agent steps; a resumed run skips the events its checkpoint has already seen. Everything random comes from
+named streams of one :class:`~qshaping.seeding.SeedTree`, per member, so a population of ``P`` equals ``P``
+single runs with member indices ``0..P-1``, and a resumed run equals an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+import numpy as np
+import torch
+
+from qshaping.agents.buffer import PopulationReplayBuffer
+from qshaping.agents.evaluate import EvalResult, evaluate_members
+from qshaping.agents.rollout import MemberEnvs
+from qshaping.agents.td3 import ActionScaler, PopulationTD3
+from qshaping.config import RunConfig, config_to_dict, load_config, save_config
+from qshaping.seeding import SeedTree
+from qshaping.tasks import Task, get_task
+
+CHECKPOINT_VERSION = 1
+METRIC_FIELDS = ("step", "total_env_steps", "member", "return_mean", "return_std", "success_rate",
+                 "length_mean", "train_episodes", "train_return_mean", "critic_loss", "actor_loss")
+
+
+class RunError(RuntimeError):
+    """A run folder that cannot be created or resumed (the message says why and what to do)."""
+
+
+@dataclass
+class Event:
+    """A phase that runs once when the per-agent step counter reaches ``step`` (before acting at it)."""
+
+    step: int
+    name: str  # unique within a run; recorded in checkpoints so resume skips it
+    fn: Callable[["Trainer"], dict[str, Any]]  # returns a JSON-able log entry
+
+
+@dataclass
+class _IntervalStats:
+    critic_loss: list[np.ndarray] = field(default_factory=list)
+    actor_loss: list[np.ndarray] = field(default_factory=list)
+    episodes: list[tuple[int, float, int]] = field(default_factory=list)
+
+
+def provenance(cfg: RunConfig, argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
+    """Where a run came from: git commit of this source tree, package versions, host, seed, command line."""
+    src = Path(__file__).resolve().parent
+
+    def git(*args: str) -> Optional[str]:
+        try:
+            out = subprocess.run(["git", "-C", str(src), *args], capture_output=True, text=True, timeout=5)
+            return out.stdout.strip() if out.returncode == 0 else None
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    versions = {}
+    for pkg in ("qshaping", "torch", "numpy", "gymnasium", "mujoco", "metaworld", "PyFlyt", "stable-baselines3",
+                "openai"):
+        try:
+            versions[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            versions[pkg] = None
+    status = git("status", "--porcelain")
+    return {"git_commit": git("rev-parse", "HEAD"), "git_dirty": bool(status) if status is not None else None,
+            "versions": versions, "python": sys.version.split()[0], "platform": platform.platform(),
+            "host": socket.gethostname(), "torch_threads": torch.get_num_threads(), "seed": cfg.seed,
+            "argv": list(argv if argv is not None else sys.argv), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
+def _atomic_write_bytes(path: Path, write: Callable[[Any], None]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that readers see the old or the new file, never half of one."""
+    _atomic_write_bytes(Path(path), lambda fh: fh.write(text.encode()))
+
+
+class Trainer:
+    """A population run: build it with :meth:`create` (new folder) or :meth:`resume` (existing folder)."""
+
+    def __init__(self, cfg: RunConfig, run_dir: Path, events: Sequence[Event] = (), task: Optional[Task] = None):
+        self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.task = task or get_task(cfg.task)
+        P = cfg.population
+        # Member p draws every stream from SeedTree(seed + p): a population of P with seed s is exactly P
+        # single runs with seeds s .. s+P-1 (space population seeds by P to keep members disjoint).
+        self.member_seeds = member_seeds = [SeedTree(cfg.seed + p) for p in range(P)]
+        self.member_ids: list[int] = list(range(P))  # original index of each live member
+        self.events = sorted(events, key=lambda e: e.step)
+        if len({e.name for e in self.events}) != len(self.events):
+            raise RunError("event names must be unique within a run")
+        self.done_events: list[str] = []
+        self.t = 0  # per-agent env steps
+        self.total_env_steps = 0  # env steps of all members, dropped ones included
+        self.eval_env_steps = 0
+        self.metrics_rows = 0
+        self.state: dict[str, Any] = {}  # JSON-able state that events keep between phases
+
+        envs = [self.task.make() for _ in range(P)]
+        space = envs[0].action_space
+        self.scaler = ActionScaler(space.low, space.high)
+        obs_space = envs[0].observation_space
+        td3 = cfg.td3
+        self.agent = PopulationTD3(td3, self.task.obs_dim, self.task.act_dim,
+                                   [m.torch("init") for m in member_seeds], obs_space.low, obs_space.high)
+        self.buffer = PopulationReplayBuffer(P, min(td3.buffer_size, cfg.steps), self.task.obs_dim, self.task.act_dim)
+        self.rng_explore = [m.numpy("explore") for m in member_seeds]
+        self.rng_noise = [m.numpy("noise") for m in member_seeds]
+        self.rng_buffer = [m.numpy("buffer") for m in member_seeds]
+        self.rng_target = [m.torch("target_noise") for m in member_seeds]
+        self.envs = MemberEnvs(envs, [m.numpy("env") for m in member_seeds], self.scaler)
+        self._eval_envs: Optional[list] = None
+        self._stats = _IntervalStats()
+        self._writer = None
+
+    # -- construction ---------------------------------------------------------------------------------
+    @classmethod
+    def create(cls, cfg: RunConfig, run_dir: Path, events: Sequence[Event] = (), task: Optional[Task] = None,
+               argv: Optional[Sequence[str]] = None) -> "Trainer":
+        """Start a new run in ``run_dir`` (which must not hold a run already)."""
+        run_dir = Path(run_dir)
+        if (run_dir / "config.json").exists():
+            raise RunError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it, "
+                           f"or choose another --out")
+        trainer = cls(cfg, run_dir, events, task)
+        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        save_config(cfg, run_dir / "config.json")
+        atomic_write_text(run_dir / "provenance.json", json.dumps(provenance(cfg, argv), indent=2) + "\n")
+        with open(run_dir / "metrics.csv", "w", newline="") as fh:
+            csv.writer(fh).writerow(METRIC_FIELDS)
+        trainer._write_status("running")
+        return trainer
+
+    @classmethod
+    def resume(cls, run_dir: Path, events_for: Callable[[RunConfig], Sequence[Event]] = lambda cfg: ()) -> "Trainer":
+        """Continue the run in ``run_dir`` from its latest complete checkpoint (or from scratch if none)."""
+        run_dir = Path(run_dir)
+        if not (run_dir / "config.json").exists():
+            raise RunError(f"{run_dir} is not a run folder (no config.json)")
+        cfg = load_config(run_dir / "config.json")
+        trainer = cls(cfg, run_dir, events_for(cfg))
+        ckpt = trainer._latest_checkpoint()
+        if ckpt is not None:
+            trainer._load_checkpoint(ckpt)
+        trainer._truncate_metrics()
+        trainer._write_status("running")
+        return trainer
+
+    # -- the loop --------------------------------------------------------------------------------------
+    def train(self, progress: bool = False) -> None:
+        """Run until ``cfg.steps`` per-agent steps, evaluating and checkpointing on the way."""
+        cfg = self.cfg
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=cfg.steps, initial=self.t, unit="step", dynamic_ncols=True,
+                       desc=f"{cfg.method} {cfg.task} P={len(self.member_ids)}")
+        try:
+            while self.t < cfg.steps:
+                self._run_due_events()
+                self.step()
+                if bar is not None:
+                    bar.update(1)
+                if self.t % cfg.eval.every == 0 or self.t == cfg.steps:
+                    res = self.evaluate_and_log()
+                    if bar is not None:
+                        bar.set_postfix(eval_return=f"{float(np.max(res.return_mean)):.1f}",
+                                        total_steps=self.total_env_steps)
+                if self.t % cfg.checkpoint_interval == 0 or self.t == cfg.steps:
+                    self.save_checkpoint()
+            self._write_status("complete")
+        finally:
+            if bar is not None:
+                bar.close()
+            self.close_writer()
+
+    def _run_due_events(self) -> None:
+        for ev in self.events:
+            if ev.step == self.t and ev.name not in self.done_events:
+                log = ev.fn(self) or {}
+                self.done_events.append(ev.name)
+                self.log_event(ev.name, log)
+                self.save_checkpoint()
+
+    def act(self) -> np.ndarray:
+        """Actions in [-1, 1] for the current observations: uniform before ``learning_starts``, else mu + noise."""
+        td3 = self.cfg.td3
+        if self.t < td3.learning_starts:
+            return np.stack([g.uniform(-1.0, 1.0, self.task.act_dim) for g in self.rng_explore]).astype(np.float32)
+        a = self.agent.act(self.envs.obs)
+        noise = np.stack([g.normal(0.0, td3.exploration_noise, self.task.act_dim) for g in self.rng_noise])
+        return np.clip(a + noise, -1.0, 1.0).astype(np.float32)
+
+    def step(self) -> None:
+        """One env step for every member, stored, then one TD3 update (after ``learning_starts``)."""
+        actions = self.act()
+        obs, rewards, next_obs, terminated = self.envs.step(actions)
+        self.buffer.add(obs, actions, rewards, next_obs, terminated)
+        self.t += 1
+        self.total_env_steps += len(self.member_ids)
+        if self.t > self.cfg.td3.learning_starts:
+            self.td_update()
+        self._stats.episodes.extend(self.envs.drain_finished())
+
+    def td_update(self) -> dict[str, np.ndarray]:
+        """One TD3 gradient step on each member's own replay minibatch."""
+        batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer)
+        out = self.agent.update(batch, self.rng_target)
+        self._stats.critic_loss.append(out["critic_loss"])
+        if "actor_loss" in out:
+            self._stats.actor_loss.append(out["actor_loss"])
+        return out
+
+    # -- evaluation and logging ------------------------------------------------------------------------
+    def evaluate(self) -> EvalResult:
+        """Evaluate every live member (deterministic policy, fixed eval seeds)."""
+        if self._eval_envs is None:
+            self._eval_envs = [self.task.make() for _ in range(len(self.member_ids))]
+        res = evaluate_members(self.agent.act, self._eval_envs[:len(self.member_ids)], self.scaler,
+                               self.cfg.eval.episodes, self.cfg.eval.seed, self.task.success_key)
+        self.eval_env_steps += res.env_steps
+        return res
+
+    def evaluate_and_log(self) -> EvalResult:
+        """Evaluate, append one metrics row per member, and write TensorBoard scalars."""
+        res = self.evaluate()
+        st = self._stats
+        closs = np.mean(st.critic_loss, axis=0) if st.critic_loss else None
+        aloss = np.mean(st.actor_loss, axis=0) if st.actor_loss else None
+        rows = []
+        for i, mid in enumerate(self.member_ids):
+            eps = [ret for (p, ret, _) in st.episodes if p == i]
+            rows.append({
+                "step": self.t, "total_env_steps": self.total_env_steps, "member": mid,
+                "return_mean": float(res.return_mean[i]), "return_std": float(res.return_std[i]),
+                "success_rate": "" if res.success_rate is None else float(res.success_rate[i]),
+                "length_mean": float(res.length_mean[i]), "train_episodes": len(eps),
+                "train_return_mean": float(np.mean(eps)) if eps else "",
+                "critic_loss": "" if closs is None else float(closs[i]),
+                "actor_loss": "" if aloss is None else float(aloss[i])})
+        with open(self.run_dir / "metrics.csv", "a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)
+            w.writerows(rows)
+            fh.flush()
+            os.fsync(fh.fileno())
+        self.metrics_rows += len(rows)
+        writer = self.writer()
+        if writer is not None:
+            for row in rows:
+                m = row["member"]
+                writer.add_scalar(f"eval_return/member{m}", row["return_mean"], self.t)
+                if row["success_rate"] != "":
+                    writer.add_scalar(f"eval_success/member{m}", row["success_rate"], self.t)
+                if row["critic_loss"] != "":
+                    writer.add_scalar(f"critic_loss/member{m}", row["critic_loss"], self.t)
+            writer.add_scalar("eval_return/best", float(np.max(res.return_mean)), self.t)
+            writer.add_scalar("total_env_steps", self.total_env_steps, self.t)
+            writer.flush()
+        self._stats = _IntervalStats()
+        return res
+
+    def log_event(self, name: str, log: dict[str, Any]) -> None:
+        """Append a phase's log to events.jsonl (rewritten on resume, so it never holds duplicates)."""
+        entry = {"event": name, "step": self.t, "total_env_steps": self.total_env_steps, **log}
+        self.state.setdefault("event_log", []).append(entry)
+        with open(self.run_dir / "events.jsonl", "a") as fh:
+            fh.write(json.dumps(entry, default=float) + "\n")
+
+    def writer(self):
+        """The TensorBoard writer (None when tensorboard is not installed)."""
+        if self._writer is None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # pragma: no cover - tensorboard is a dependency
+                return None
+            self._writer = SummaryWriter(log_dir=str(self.run_dir / "tb"), purge_step=self.t or None)
+        return self._writer
+
+    def close_writer(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def _write_status(self, status: str) -> None:
+        atomic_write_text(self.run_dir / "status.json", json.dumps(
+            {"status": status, "step": self.t, "steps": self.cfg.steps, "total_env_steps": self.total_env_steps,
+             "eval_env_steps": self.eval_env_steps, "members": self.member_ids}, indent=2) + "\n")
+
+    # -- population surgery ----------------------------------------------------------------------------
+    def select_members(self, index: Sequence[int]) -> None:
+        """Keep only the live members at positions ``index`` (networks, optimisers, buffers, envs, streams)."""
+        index = [int(i) for i in index]
+        if not index or len(set(index)) != len(index) or not all(0 <= i < len(self.member_ids) for i in index):
+            raise ValueError(f"bad member selection {index} for {len(self.member_ids)} members")
+        self.agent.select(index)
+        self.buffer.select(index)
+        self.envs.select(index)
+        for name in ("rng_explore", "rng_noise", "rng_buffer", "rng_target"):
+            setattr(self, name, [getattr(self, name)[i] for i in index])
+        self.member_ids = [self.member_ids[i] for i in index]
+        if self._eval_envs is not None:
+            for env in self._eval_envs[len(index):]:
+                env.close()
+            self._eval_envs = self._eval_envs[:len(index)]
+
+    # -- checkpoints ----------------------------------------------------------------------------------
+    def _checkpoint_state(self) -> dict[str, Any]:
+        return {"version": CHECKPOINT_VERSION, "t": self.t, "total_env_steps": self.total_env_steps,
+                "eval_env_steps": self.eval_env_steps, "metrics_rows": self.metrics_rows,
+                "member_ids": self.member_ids, "done_events": self.done_events, "state": self.state,
+                "agent": self.agent.full_state(), "buffer": self.buffer.state_dict(), "envs": self.envs.state_dict(),
+                "rng_explore": [g.bit_generator.state for g in self.rng_explore],
+                "rng_noise": [g.bit_generator.state for g in self.rng_noise],
+                "rng_buffer": [g.bit_generator.state for g in self.rng_buffer],
+                "rng_target": [g.get_state() for g in self.rng_target],
+                "stats": {"critic_loss": self._stats.critic_loss, "actor_loss": self._stats.actor_loss,
+                          "episodes": self._stats.episodes}}
+
+    def save_checkpoint(self) -> Path:
+        """Write ``checkpoints/ckpt-<step>-<n>.pt`` atomically, then point ``latest.json`` at it."""
+        ckdir = self.run_dir / "checkpoints"
+        ckdir.mkdir(parents=True, exist_ok=True)
+        name = f"ckpt-{self.t:09d}-{len(self.done_events):02d}.pt"
+        path = ckdir / name
+        state = self._checkpoint_state()
+        _atomic_write_bytes(path, lambda fh: torch.save(state, fh))
+        atomic_write_text(ckdir / "latest.json", json.dumps({"checkpoint": name, "step": self.t}) + "\n")
+        for old in sorted(ckdir.glob("ckpt-*.pt"))[:-2]:  # keep the two newest
+            old.unlink(missing_ok=True)
+        self._write_status("running" if self.t < self.cfg.steps else "complete")
+        return path
+
+    def _latest_checkpoint(self) -> Optional[Path]:
+        ckdir = self.run_dir / "checkpoints"
+        try:
+            name = json.loads((ckdir / "latest.json").read_text())["checkpoint"]
+            if (ckdir / name).exists():
+                return ckdir / name
+        except (OSError, ValueError, KeyError):
+            pass
+        found = sorted(ckdir.glob("ckpt-*.pt"))  # tmp files are hidden (dot) names, never matched
+        return found[-1] if found else None
+
+    def _load_checkpoint(self, path: Path) -> None:
+        try:
+            st = torch.load(path, weights_only=False)
+        except Exception as e:  # a damaged file: say which and stop, leaving the folder untouched
+            raise RunError(f"cannot read checkpoint {path}: {e}") from e
+        if st.get("version") != CHECKPOINT_VERSION:
+            raise RunError(f"checkpoint {path} has version {st.get('version')}, this qshaping reads {CHECKPOINT_VERSION}")
+        n = len(st["member_ids"])
+        if n != len(self.member_ids):  # a selection happened before this checkpoint
+            self.select_members(list(range(n)))
+        self.member_ids = list(st["member_ids"])
+        self.t, self.total_env_steps = st["t"], st["total_env_steps"]
+        self.eval_env_steps, self.metrics_rows = st["eval_env_steps"], st["metrics_rows"]
+        self.done_events, self.state = list(st["done_events"]), st["state"]
+        self.agent.load_full_state(st["agent"])
+        self.buffer.load_state_dict(st["buffer"])
+        self.envs.load_state_dict(st["envs"])
+        for name in ("rng_explore", "rng_noise", "rng_buffer"):
+            for g, s in zip(getattr(self, name), st[name]):
+                g.bit_generator.state = s
+        for g, s in zip(self.rng_target, st["rng_target"]):
+            g.set_state(s)
+        self._stats = _IntervalStats(**st["stats"])
+
+    def _truncate_metrics(self) -> None:
+        """Drop metrics rows and event log lines written after the checkpoint we resumed from."""
+        path = self.run_dir / "metrics.csv"
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+        header, body = rows[0], rows[1:1 + self.metrics_rows]
+        with open(path.with_suffix(".csv.tmp"), "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(header)
+            w.writerows(body)
+        os.replace(path.with_suffix(".csv.tmp"), path)
+        log = self.state.get("event_log", [])
+        atomic_write_text(self.run_dir / "events.jsonl", "".join(json.dumps(e, default=float) + "\n" for e in log))
+
+
+def read_metrics(run_dir: Path) -> list[dict[str, str]]:
+    """The rows of a run's metrics.csv, as dicts of strings."""
+    with open(Path(run_dir) / "metrics.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def default_run_dir(cfg: RunConfig, root: Path = Path("runs")) -> Path:
+    """``runs/<task>-<method>-P<population>-s<seed>-<timestamp>``."""
+    safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in cfg.task)
+    return Path(root) / f"{safe}-{cfg.method}-P{cfg.population}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}"

@@ -1,0 +1,27 @@
+"""Shared fixtures: tiny TD3 configs so the suite runs in minutes on 2 CPU cores."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+torch.set_num_threads(1)
+
+from qshaping.config import EvalConfig, RunConfig, TD3Config  # noqa: E402
+
+
+def tiny_config(**overrides) -> RunConfig:
+    """A run small enough for a unit test: 16-16 networks, short warm-up, frequent evaluation."""
+    td3 = TD3Config(hidden=(16, 16), batch_size=16, learning_starts=100, **overrides.pop("td3", {}))
+    base = dict(task="Pendulum-v1", method="td3", steps=600, seed=3, population=1, td3=td3,
+                eval=EvalConfig(every=200, episodes=2), checkpoint_every=100)
+    base.update(overrides)
+    return RunConfig(**base)
+
+
+@pytest.fixture
+def tiny():
+    return tiny_config

@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from qshaping.agents.buffer import PopulationReplayBuffer
+
+
+def fill(buf, n, P):
+    for i in range(n):
+        o = np.full((P, buf.obs_dim), i, np.float32) + np.arange(P)[:, None] * 1000
+        buf.add(o, np.full((P, buf.act_dim), i, np.float32), np.full(P, i, np.float32), o + 0.5,
+                np.zeros(P, np.float32))
+
+
+def test_ring_buffer_wraps_and_keeps_order():
+    buf = PopulationReplayBuffer(2, capacity=5, obs_dim=3, act_dim=1)
+    fill(buf, 7, 2)
+    assert buf.size == 5 and buf.pos == 2
+    assert buf.states(0)[:, 0].tolist() == [2, 3, 4, 5, 6]
+    assert buf.states(1)[:, 0].tolist() == [1002, 1003, 1004, 1005, 1006]
+
+
+def test_sample_shapes_and_member_separation():
+    buf = PopulationReplayBuffer(3, capacity=50, obs_dim=4, act_dim=2)
+    fill(buf, 20, 3)
+    gens = [np.random.default_rng(i) for i in range(3)]
+    b = buf.sample(8, gens)
+    assert b["obs"].shape == (3, 8, 4) and b["actions"].shape == (3, 8, 2) and b["rewards"].shape == (3, 8)
+    for p in range(3):  # each member only sees its own transitions, consistently paired
+        assert bool(((b["obs"][p, :, 0] // 1000) == p).all())
+        assert bool((b["next_obs"][p] - b["obs"][p] == 0.5).all())
+        assert bool((b["rewards"][p] == b["obs"][p, :, 0] - 1000 * p).all())
+
+
+def test_sampling_depends_only_on_each_members_generator():
+    buf = PopulationReplayBuffer(2, capacity=50, obs_dim=1, act_dim=1)
+    fill(buf, 30, 2)
+    one = buf.sample(10, [np.random.default_rng(1), np.random.default_rng(2)])
+    two = buf.sample(10, [np.random.default_rng(1), np.random.default_rng(99)])
+    assert bool((one["rewards"][0] == two["rewards"][0]).all())
+    assert not bool((one["rewards"][1] == two["rewards"][1]).all())
+
+
+def test_select_and_state_round_trip():
+    buf = PopulationReplayBuffer(3, capacity=10, obs_dim=2, act_dim=1)
+    fill(buf, 12, 3)
+    st = buf.state_dict()
+    other = PopulationReplayBuffer(3, capacity=10, obs_dim=2, act_dim=1)
+    other.load_state_dict(st)
+    assert np.array_equal(other.obs, buf.obs) and (other.pos, other.size) == (buf.pos, buf.size)
+    buf.select([2, 0])
+    assert buf.n_members == 2 and buf.states(0)[0, 0] == 2002 and buf.states(1)[0, 0] == 2
+
+
+def test_empty_buffer_refuses_to_sample():
+    with pytest.raises(ValueError, match="empty"):
+        PopulationReplayBuffer(1, 4, 1, 1).sample(2, [np.random.default_rng(0)])
