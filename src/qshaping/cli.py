@@ -12,10 +12,11 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-from qshaping.config import ConfigError, EvalConfig, RunConfig, TD3Config
+from qshaping.config import ConfigError, EvalConfig, RunConfig, SelectionConfig, ShapingConfig, TD3Config
+from qshaping.run import RunError
 from qshaping.tasks import TaskError, get_task, task_ids
 
-USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, TaskError, FileNotFoundError)
+USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, TaskError, RunError, FileNotFoundError)
 
 
 def _set_threads(n: int) -> None:
@@ -52,13 +53,29 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", default="td3", choices=RunConfig.METHODS)
     p.add_argument("--steps", type=int, default=None, help="per-agent env steps (default: the task's budget)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--population", type=int, default=1)
+    p.add_argument("--population", type=int, default=None, help="members (default: 20 for qshaping, else 1)")
     p.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden layer sizes (default 256 256)")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--learning-starts", type=int, default=None)
     p.add_argument("--eval-every", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--checkpoint-every", type=int, default=0)
+    g = p.add_argument_group("Q-shaping and selection")
+    g.add_argument("--heuristic", default="library", metavar="SPEC",
+                   help="heuristic provider: library | file:PATH | openai[:MODEL] | local | corrupt:KIND:SPEC")
+    g.add_argument("--shape-at", type=int, nargs="+", default=None, help="steps at which to shape (default 5000)")
+    g.add_argument("--q-steps", type=int, default=None)
+    g.add_argument("--policy-steps", type=int, default=None)
+    g.add_argument("--q-mode", choices=ShapingConfig.Q_MODES, default=None)
+    g.add_argument("--q-target", choices=ShapingConfig.Q_TARGETS, default=None)
+    g.add_argument("--anneal-steps", type=int, default=None)
+    g.add_argument("--lambda1", type=float, default=None)
+    g.add_argument("--lambda2", type=float, default=None)
+    g.add_argument("--no-q-shaping", action="store_true", help="ablation: skip Eq. 1")
+    g.add_argument("--no-policy-shaping", action="store_true", help="ablation: skip Eq. 2")
+    g.add_argument("--no-selection", action="store_true", help="ablation: keep every member")
+    g.add_argument("--keep", type=int, default=None, help="members kept by selection (default population/2)")
+    g.add_argument("--select-at", type=int, default=None, help="step of selection (default 15000)")
 
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
@@ -70,27 +87,40 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     td3 = TD3Config.ddpg(**td3_over) if args.method == "ddpg" else TD3Config(**td3_over)
     ev = EvalConfig(**{k: v for k, v in {"every": args.eval_every, "episodes": args.eval_episodes}.items()
                        if v is not None})
+    qshaping = args.method == "qshaping"
+    population = args.population or (20 if qshaping else 1)
+    shaping = None
+    if qshaping:
+        over = {"heuristic": args.heuristic, "at": tuple(args.shape_at) if args.shape_at else None,
+                "q_steps": args.q_steps, "policy_steps": args.policy_steps, "q_mode": args.q_mode,
+                "q_target": args.q_target, "anneal_steps": args.anneal_steps, "lambda1": args.lambda1,
+                "lambda2": args.lambda2}
+        shaping = ShapingConfig(**{k: v for k, v in over.items() if v is not None},
+                                q_shaping=not args.no_q_shaping, policy_shaping=not args.no_policy_shaping)
+    selection = None
+    wants_selection = (qshaping and population > 1 and not args.no_selection) or args.keep is not None
+    if wants_selection and not args.no_selection:
+        sel = {"keep": args.keep or max(1, population // 2), "at": args.select_at}
+        selection = SelectionConfig(**{k: v for k, v in sel.items() if v is not None})
     return RunConfig(task=task.id, method=args.method, steps=args.steps or task.default_steps, seed=args.seed,
-                     population=args.population, td3=td3, eval=ev, checkpoint_every=args.checkpoint_every)
+                     population=population, td3=td3, eval=ev, checkpoint_every=args.checkpoint_every,
+                     shaping=shaping, selection=selection)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     """Train (or resume) one run and print where its results are."""
-    from qshaping.methods import events_for
-    from qshaping.run import RunError, Trainer, default_run_dir
+    from qshaping.methods import events_for, prepare
+    from qshaping.run import Trainer, default_run_dir
 
     _set_threads(args.threads)
-    try:
-        if args.resume:
-            trainer = Trainer.resume(Path(args.resume), events_for)
-            print(f"resuming {args.resume} at step {trainer.t}/{trainer.cfg.steps}", file=sys.stderr)
-        else:
-            cfg = config_from_args(args)
-            out = Path(args.out) if args.out else default_run_dir(cfg)
-            trainer = Trainer.create(cfg, out, events_for(cfg), argv=sys.argv)
-    except RunError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    if args.resume:
+        trainer = Trainer.resume(Path(args.resume), events_for)
+        print(f"resuming {args.resume} at step {trainer.t}/{trainer.cfg.steps}", file=sys.stderr)
+    else:
+        cfg = config_from_args(args)
+        out = Path(args.out) if args.out else default_run_dir(cfg)
+        trainer = Trainer.create(cfg, out, events_for(cfg), argv=sys.argv)
+    prepare(trainer)
     trainer.train(progress=not args.no_progress)
     print_run_summary(trainer.run_dir)
     return 0

@@ -12,7 +12,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Optional
 
 
 class ConfigError(ValueError):
@@ -85,6 +85,59 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class ShapingConfig:
+    """Q-shaping's phases (paper Algorithm 1, Eq. 1 and Eq. 2); see docs/shaping.md for the choices."""
+
+    heuristic: str = "library"  # provider spec (see `qshaping.heuristics.providers`)
+    at: tuple[int, ...] = (5_000,)  # per-agent steps at which shaping is applied (a schedule)
+    q_shaping: bool = True
+    policy_shaping: bool = True
+    q_steps: int = 1_000  # gradient steps of Eq. 1
+    q_mode: str = "mixed"  # "mixed": TD loss + q_weight * Eq. 1 each step; "sequential": Eq. 1 alone
+    q_weight: float = 1.0
+    q_target: str = "literal"  # "literal": the heuristic's Q; "advantage": critic's V(s) + heuristic Q
+    policy_steps: int = 1_000  # gradient steps of Eq. 2
+    lambda1: float = 1.0
+    lambda2: float = 0.5
+    bad_margin: float = 0.5  # Eq. 2's push-away term is clipped at this distance (in [-1, 1] action units)
+    batch_size: int = 256  # heuristic triples per gradient step
+    sync_targets: bool = True  # copy shaped networks into the target networks after shaping
+    anneal_steps: int = 0  # keep Eq. 1/Eq. 2 in the TD losses afterwards, weight decaying 1 -> 0 over this
+    n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
+    retries: int = 2  # provider retries with error feedback
+    samples: int = 1  # programs requested from the provider; the first that passes the contract is used
+
+    Q_MODES = ("mixed", "sequential")
+    Q_TARGETS = ("literal", "advantage")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "at", tuple(int(a) for a in self.at))
+        _require(all(a >= 1 for a in self.at), f"shaping.at must be positive steps, got {self.at}")
+        _require(self.q_mode in self.Q_MODES, f"shaping.q_mode must be one of {self.Q_MODES}, got {self.q_mode!r}")
+        _require(self.q_target in self.Q_TARGETS,
+                 f"shaping.q_target must be one of {self.Q_TARGETS}, got {self.q_target!r}")
+        for name in ("q_steps", "policy_steps", "anneal_steps", "retries"):
+            _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("batch_size", "n_states", "samples"):
+            _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("q_weight", "lambda1", "lambda2", "bad_margin"):
+            v = getattr(self, name)
+            _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """High-performance agent selection: at per-agent step ``at``, keep the best ``keep`` members."""
+
+    at: int = 15_000
+    keep: int = 10
+
+    def __post_init__(self) -> None:
+        _require(self.at >= 1, f"selection.at must be >= 1, got {self.at}")
+        _require(self.keep >= 1, f"selection.keep must be >= 1, got {self.keep}")
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """One run: a task, a method, a population, a budget of per-agent env steps, and one master seed."""
 
@@ -96,6 +149,8 @@ class RunConfig:
     td3: TD3Config = field(default_factory=TD3Config)
     eval: EvalConfig = field(default_factory=EvalConfig)
     checkpoint_every: int = 0  # 0: at every evaluation
+    shaping: Optional[ShapingConfig] = None  # required by method "qshaping"
+    selection: Optional[SelectionConfig] = None  # any method: best `keep` of `population` at step `at`
 
     METHODS = ("td3", "ddpg", "qshaping")
 
@@ -106,13 +161,18 @@ class RunConfig:
         _require(self.population >= 1, f"population must be >= 1, got {self.population}")
         _require(self.checkpoint_every >= 0, f"checkpoint_every must be >= 0, got {self.checkpoint_every}")
         _require(isinstance(self.seed, int) and self.seed >= 0, f"seed must be an integer >= 0, got {self.seed!r}")
+        _require((self.method == "qshaping") == (self.shaping is not None),
+                 "method 'qshaping' needs a shaping config, and only it takes one")
+        if self.selection is not None:
+            _require(self.selection.keep < self.population,
+                     f"selection.keep ({self.selection.keep}) must be smaller than population ({self.population})")
 
     @property
     def checkpoint_interval(self) -> int:
         return self.checkpoint_every or self.eval.every
 
 
-_NESTED = {"td3": TD3Config, "eval": EvalConfig}
+_NESTED = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig, "selection": SelectionConfig}
 
 
 def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
@@ -124,7 +184,7 @@ def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
         raise ConfigError(f"unknown key(s) in {where}: {', '.join(unknown)} (known: {', '.join(sorted(names))})")
     kwargs = {}
     for k, v in data.items():
-        if where == "config" and k in _NESTED:
+        if where == "config" and k in _NESTED and v is not None:
             v = _build(_NESTED[k], v, k)
         kwargs[k] = v
     try:

@@ -1,30 +1,148 @@
-"""Methods as schedules: which phases (events) a run of each method has on top of the TD3 loop.
+"""Methods as schedules: which phases (events) a run has on top of the plain TD3 loop.
 
-``td3`` and ``ddpg`` have none. Q-shaping adds its phases here (see ``qshaping.shaping``). Keeping this a
-plain mapping lets ``Trainer.resume`` rebuild the same schedule from a run's ``config.json``.
+- ``td3`` / ``ddpg``: none, unless ``cfg.selection`` asks for best-K-of-P selection (the fair baseline for
+  Q-shaping's selection).
+- ``qshaping``: a shaping phase at every step of ``cfg.shaping.at`` (paper: once, after 5k exploration steps),
+  then selection (paper: at 15k, keep 10 of 20) if ``cfg.selection`` is set.
+
+The heuristic program is obtained once per run (:func:`prepare_heuristic`, before training starts, so a
+provider failure costs no training) and stored in ``<run>/heuristic/``; each shaping phase runs it in the
+sandbox on states the members visited and stores the resulting set there too. A resumed run reads both
+files and never asks the provider again. Keeping this a function of ``config.json`` lets
+``Trainer.resume`` rebuild the same schedule.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+import json
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
 
 from qshaping.config import RunConfig
-from qshaping.run import Event
+from qshaping.heuristics.heuristic_set import HeuristicSet
+from qshaping.run import Event, RunError, Trainer, atomic_write_text
+from qshaping.seeding import SeedTree
+from qshaping.shaping.phases import rank_members, shape, triples_from_set
 
-ScheduleBuilder = Callable[[RunConfig], Sequence[Event]]
+HEURISTIC_DIR = "heuristic"
+PROGRAM = "program.py"
 
 
-def _no_events(cfg: RunConfig) -> Sequence[Event]:
-    return ()
+# -- the heuristic program of a run ----------------------------------------------------------------------
+def prepare_heuristic(trainer: Trainer) -> Path:
+    """Obtain the run's heuristic program from its provider (once) and store it with its records."""
+    cfg = trainer.cfg
+    hdir = trainer.run_dir / HEURISTIC_DIR
+    program = hdir / PROGRAM
+    if program.exists():
+        return program
+    from qshaping.heuristics.pipeline import HeuristicsUnavailable, obtain_heuristics, sample_states
+    from qshaping.heuristics.providers import parse_provider_spec
+
+    hdir.mkdir(parents=True, exist_ok=True)
+    sc = cfg.shaping
+    provider = parse_provider_spec(sc.heuristic)
+    states = sample_states(trainer.task, 500, cfg.seed)
+    try:
+        result = obtain_heuristics(provider, trainer.task, states, samples=sc.samples, retries=sc.retries,
+                                   seed=cfg.seed, record_dir=hdir / "records")
+    except HeuristicsUnavailable as e:
+        raise RunError(f"no usable heuristic from {sc.heuristic!r}: {e} (records in {hdir / 'records'})") from e
+    atomic_write_text(program, result.code)
+    return program
 
 
-SCHEDULES: dict[str, ScheduleBuilder] = {"td3": _no_events, "ddpg": _no_events}
+def _visited_states(trainer: Trainer, n: int, name: str) -> np.ndarray:
+    pooled = np.concatenate([trainer.buffer.states(p) for p in range(len(trainer.member_ids))])
+    rng = SeedTree(trainer.cfg.seed).numpy(f"heuristic_states/{name}")
+    take = rng.choice(len(pooled), size=min(n, len(pooled)), replace=False)
+    return pooled[np.sort(take)].astype(np.float64)
+
+
+def heuristic_set(trainer: Trainer, name: str) -> tuple[HeuristicSet, str]:
+    """The heuristic set of shaping phase ``name``: read from the run folder, or made by the sandbox now."""
+    rel = f"{HEURISTIC_DIR}/{name}.npz"
+    path = trainer.run_dir / rel
+    if path.exists():
+        return HeuristicSet.load(path), rel
+    from qshaping.heuristics.sandbox import SandboxError, run_heuristic
+
+    code = prepare_heuristic(trainer).read_text()
+    states = _visited_states(trainer, trainer.cfg.shaping.n_states, name)
+    try:
+        hs = run_heuristic(code, trainer.task, states, trainer.cfg.seed)
+    except SandboxError as e:
+        raise RunError(f"the heuristic program failed on visited states ({e.reason}): {e.message}") from e
+    hs = HeuristicSet(**{k: getattr(hs, k) for k in ("good_states", "good_actions", "good_q", "bad_states",
+                                                     "bad_actions", "bad_q")},
+                      provenance={"program": f"{HEURISTIC_DIR}/{PROGRAM}", "provider": trainer.cfg.shaping.heuristic,
+                                  "n_states": len(states), "step": trainer.t})
+    hs.save(path)
+    return hs, rel
+
+
+# -- events ------------------------------------------------------------------------------------------------
+def shaping_event(cfg: RunConfig, step: int, index: int) -> Event:
+    """Q-network and policy-network shaping of every live member at per-agent step ``step``."""
+    name = f"shaping{index}"
+
+    def fn(tr: Trainer) -> dict[str, Any]:
+        sc = tr.cfg.shaping
+        hs, rel = heuristic_set(tr, name)
+        triples = triples_from_set(hs, tr.scaler.low, tr.scaler.high)
+        gens = [SeedTree(tr.cfg.seed + m).numpy(f"shaping/{name}") for m in tr.member_ids]
+        before = tr.last_eval[1].return_mean.tolist() if tr.last_eval and tr.last_eval[0] == tr.t else None
+
+        def td_loss():
+            return tr.agent.critic_loss(tr.buffer.sample(tr.cfg.td3.batch_size, tr.rng_buffer), tr.rng_target)[0]
+
+        log = shape(tr.agent, triples, sc, gens, td_loss=td_loss if tr.buffer.size else None)
+        tr.state["anneal"] = {"set": rel, "start": tr.t}
+        after = tr.evaluate()  # the paper's "rapid verification": the heuristic's effect, right away
+        return {"set": rel, "n_good": hs.n_good, "n_bad": hs.n_bad, "members": list(tr.member_ids),
+                "eval_before": before, "eval_after": after.return_mean.tolist(),
+                "success_after": None if after.success_rate is None else after.success_rate.tolist(), **log}
+
+    return Event(step=step, name=name, fn=fn)
+
+
+def selection_event(cfg: RunConfig) -> Event:
+    """Keep the best ``selection.keep`` live members (success rate first, then return) at ``selection.at``."""
+    sel = cfg.selection
+
+    def fn(tr: Trainer) -> dict[str, Any]:
+        res = tr.last_eval[1] if tr.last_eval and tr.last_eval[0] == tr.t else tr.evaluate()
+        order = rank_members(res.return_mean, res.success_rate)
+        keep = sorted(order[:sel.keep])
+        ids = list(tr.member_ids)
+        log = {"ranking": [ids[i] for i in order], "kept": [ids[i] for i in keep],
+               "dropped": [ids[i] for i in order[sel.keep:]], "returns": {ids[i]: float(res.return_mean[i])
+                                                                             for i in range(len(ids))}}
+        tr.select_members(keep)
+        return log
+
+    return Event(step=sel.at, name="selection", fn=fn)
 
 
 def events_for(cfg: RunConfig) -> Sequence[Event]:
-    """The phases of ``cfg.method`` for this run configuration."""
-    try:
-        builder = SCHEDULES[cfg.method]
-    except KeyError:
-        raise ValueError(f"method {cfg.method!r} is not available (known: {', '.join(SCHEDULES)})") from None
-    return builder(cfg)
+    """The phases of a run, rebuilt from its configuration alone."""
+    events: list[Event] = []
+    if cfg.method == "qshaping":
+        events += [shaping_event(cfg, step, i) for i, step in enumerate(cfg.shaping.at)]
+    if cfg.selection is not None:
+        events.append(selection_event(cfg))
+    return events
+
+
+def prepare(trainer: Trainer) -> None:
+    """Work a method needs before training starts (Q-shaping: obtain and store the heuristic program)."""
+    if trainer.cfg.method == "qshaping":
+        prepare_heuristic(trainer)
+
+
+def event_log(run_dir: Path) -> list[dict[str, Any]]:
+    """The phases a run went through (events.jsonl)."""
+    path = Path(run_dir) / "events.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []

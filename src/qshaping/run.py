@@ -143,6 +143,8 @@ class Trainer:
         self.rng_target = [m.torch("target_noise") for m in member_seeds]
         self.envs = MemberEnvs(envs, [m.numpy("env") for m in member_seeds], self.scaler)
         self._eval_envs: Optional[list] = None
+        self.last_eval: Optional[tuple[int, EvalResult]] = None  # (step, result) of the latest evaluation
+        self._annealer: Optional[tuple[tuple, Any]] = None
         self._stats = _IntervalStats()
         self._writer = None
 
@@ -236,13 +238,33 @@ class Trainer:
         self._stats.episodes.extend(self.envs.drain_finished())
 
     def td_update(self) -> dict[str, np.ndarray]:
-        """One TD3 gradient step on each member's own replay minibatch."""
+        """One TD3 gradient step on each member's own replay minibatch (plus annealed shaping terms, if any)."""
         batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer)
-        out = self.agent.update(batch, self.rng_target)
+        critic_extra, actor_extra = None, None
+        annealer = self.annealer()
+        if annealer is not None:
+            critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer)
+        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra)
         self._stats.critic_loss.append(out["critic_loss"])
         if "actor_loss" in out:
             self._stats.actor_loss.append(out["actor_loss"])
         return out
+
+    def annealer(self):
+        """The annealed shaping terms of the latest shaping phase, or None (rebuilt after selection/resume)."""
+        spec = self.state.get("anneal")
+        if spec is None or self.cfg.shaping is None or self.cfg.shaping.anneal_steps <= 0:
+            return None
+        if self.t - spec["start"] > self.cfg.shaping.anneal_steps:
+            return None
+        key = (spec["set"], spec["start"], tuple(self.member_ids))
+        if self._annealer is None or self._annealer[0] != key:
+            from qshaping.heuristics.heuristic_set import HeuristicSet
+            from qshaping.shaping.phases import AnnealedShaping, triples_from_set
+
+            triples = triples_from_set(HeuristicSet.load(self.run_dir / spec["set"]), self.scaler.low, self.scaler.high)
+            self._annealer = (key, AnnealedShaping(self.agent, triples, self.cfg.shaping, spec["start"]))
+        return self._annealer[1]
 
     # -- evaluation and logging ------------------------------------------------------------------------
     def evaluate(self) -> EvalResult:
@@ -252,6 +274,7 @@ class Trainer:
         res = evaluate_members(self.agent.act, self._eval_envs[:len(self.member_ids)], self.scaler,
                                self.cfg.eval.episodes, self.cfg.eval.seed, self.task.success_key)
         self.eval_env_steps += res.env_steps
+        self.last_eval = (self.t, res)
         return res
 
     def evaluate_and_log(self) -> EvalResult:
@@ -347,7 +370,8 @@ class Trainer:
                 "rng_buffer": [g.bit_generator.state for g in self.rng_buffer],
                 "rng_target": [g.get_state() for g in self.rng_target],
                 "stats": {"critic_loss": self._stats.critic_loss, "actor_loss": self._stats.actor_loss,
-                          "episodes": self._stats.episodes}}
+                          "episodes": self._stats.episodes},
+                "last_eval": None if self.last_eval is None else (self.last_eval[0], self.last_eval[1].__dict__)}
 
     def save_checkpoint(self) -> Path:
         """Write ``checkpoints/ckpt-<step>-<n>.pt`` atomically, then point ``latest.json`` at it."""
@@ -397,6 +421,8 @@ class Trainer:
         for g, s in zip(self.rng_target, st["rng_target"]):
             g.set_state(s)
         self._stats = _IntervalStats(**st["stats"])
+        if st["last_eval"] is not None:
+            self.last_eval = (st["last_eval"][0], EvalResult(**st["last_eval"][1]))
 
     def _truncate_metrics(self) -> None:
         """Drop metrics rows and event log lines written after the checkpoint we resumed from."""

@@ -10,7 +10,7 @@ generators computes. Actions live in [-1, 1]; :class:`ActionScaler` maps them to
 from __future__ import annotations
 
 import copy
-from typing import Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 import torch
@@ -130,23 +130,38 @@ class PopulationTD3(nn.Module):
         q1 = self.q_values(obs, self.policy(obs))[0]
         return -q1.mean(dim=1)
 
-    def update(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator]) -> dict[str, np.ndarray]:
-        """One TD3 gradient step for every member; the actor and targets move every ``policy_delay`` steps."""
+    def update(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator],
+               critic_extra: Optional[Callable[[], torch.Tensor]] = None,
+               actor_extra: Optional[Callable[[], torch.Tensor]] = None) -> dict[str, np.ndarray]:
+        """One TD3 gradient step for every member; the actor and targets move every ``policy_delay`` steps.
+
+        ``critic_extra``/``actor_extra`` return extra per-member losses (P,) added to the TD3 losses
+        (used to keep shaping terms in the loss for a while after a shaping phase).
+        """
         cfg = self.cfg
         critic_loss, q1 = self.critic_loss(batch, noise_generators)
+        total = critic_loss if critic_extra is None else critic_loss + critic_extra()
         self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.sum().backward()  # sum over members: each member's gradient is its own mean's
+        total.sum().backward()  # sum over members: each member's gradient is its own mean's
         self.critic_opt.step()
         self.n_updates += 1
         out = {"critic_loss": critic_loss.detach().numpy(), "q1_mean": q1.detach().mean(dim=1).numpy()}
         if self.n_updates % cfg.policy_delay == 0:
             actor_loss = self.actor_loss(batch["obs"])
+            total = actor_loss if actor_extra is None else actor_loss + actor_extra()
             self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.sum().backward()
+            total.sum().backward()
             self.actor_opt.step()
             self.update_targets()
             out["actor_loss"] = actor_loss.detach().numpy()
         return out
+
+    def sync_targets(self) -> None:
+        """Hard copy: theta' <- theta for the actor and each critic."""
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.q1_target.load_state_dict(self.q1.state_dict())
+        if self.q2 is not None:
+            self.q2_target.load_state_dict(self.q2.state_dict())
 
     def update_targets(self) -> None:
         """theta' <- tau * theta + (1 - tau) * theta' for the actor and each critic."""

@@ -1,0 +1,100 @@
+"""Shaping on toy data: Eq. 1 and Eq. 2 do what they say, phases switch off, ranking is right."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from qshaping.agents.td3 import PopulationTD3
+from qshaping.config import ShapingConfig, TD3Config
+from qshaping.shaping.losses import policy_shaping_loss
+from qshaping.shaping.phases import AnnealedShaping, Triples, rank_members, shape
+
+P, OBS, ACT = 3, 2, 1
+
+
+def agent() -> PopulationTD3:
+    gens = [torch.Generator().manual_seed(i) for i in range(P)]
+    return PopulationTD3(TD3Config(hidden=(32, 32)), OBS, ACT, gens, -np.ones(OBS), np.ones(OBS))
+
+
+def toy_triples(n: int = 256) -> Triples:
+    """Good action = sign(s0) * 0.8 with Q = +5; bad action = the opposite, Q = -5."""
+    rng = np.random.default_rng(0)
+    s = rng.uniform(-1, 1, (n, OBS)).astype(np.float32)
+    good = (np.sign(s[:, :1]) * 0.8).astype(np.float32)
+    return Triples(s, good, np.full(n, 5.0, np.float32), s.copy(), -good, np.full(n, -5.0, np.float32))
+
+
+def gens():
+    return [np.random.default_rng(100 + i) for i in range(P)]
+
+
+def test_q_and_policy_shaping_move_the_networks_the_right_way():
+    ag, tr = agent(), toy_triples()
+    cfg = ShapingConfig(q_steps=1000, policy_steps=1000, q_mode="sequential", batch_size=64)
+    s = torch.from_numpy(np.broadcast_to(tr.good_s, (P, *tr.good_s.shape)).copy())
+    with torch.no_grad():
+        dist_good_before = (ag.policy(s) - torch.from_numpy(tr.good_a)).abs().mean()
+    log = shape(ag, tr, cfg, gens())
+    assert log["q_shaping_loss"][-1] < 0.2 * log["q_shaping_loss"][0]
+    assert log["policy_shaping_loss"][-1] < log["policy_shaping_loss"][0]
+    with torch.no_grad():
+        q_good = ag.q_values(s, torch.from_numpy(np.broadcast_to(tr.good_a, (P, *tr.good_a.shape)).copy()))[0]
+        q_bad = ag.q_values(s, torch.from_numpy(np.broadcast_to(tr.bad_a, (P, *tr.bad_a.shape)).copy()))[0]
+        mu = ag.policy(s)
+    assert bool((q_good.mean(1) > 2.5).all()) and bool((q_bad.mean(1) < -2.5).all()), (q_good.mean(1), q_bad.mean(1))
+    dist_good = (mu - torch.from_numpy(tr.good_a)).abs().mean()
+    dist_bad = (mu - torch.from_numpy(tr.bad_a)).abs().mean()
+    assert dist_good < 0.2 < dist_good_before and dist_bad > 1.2
+    # targets were synchronised with the shaped networks
+    for a, b in zip(ag.actor.parameters(), ag.actor_target.parameters()):
+        assert torch.equal(a, b)
+
+
+def test_push_away_term_is_bounded():
+    ag, tr = agent(), toy_triples(32)
+    t = lambda x: torch.from_numpy(np.broadcast_to(x, (P, *x.shape)).copy())  # noqa: E731
+    far = np.full_like(tr.bad_a, 50.0)  # a bad action far outside the box
+    loss = policy_shaping_loss(ag, t(tr.good_s), t(tr.good_a), t(tr.bad_s), t(far), 0.0, 1.0, 0.5)
+    assert bool(torch.allclose(loss, torch.full((P,), -0.25)))  # -lambda2 * m^2 exactly, not -2500
+
+
+@pytest.mark.parametrize("flag", ["q_shaping", "policy_shaping"])
+def test_ablation_flags_switch_phases_off(flag):
+    ag, tr = agent(), toy_triples()
+    cfg = dataclasses.replace(ShapingConfig(q_steps=20, policy_steps=20, sync_targets=False), **{flag: False})
+    critic_before = [p.detach().clone() for p in ag.q1.parameters()]
+    actor_before = [p.detach().clone() for p in ag.actor.parameters()]
+    shape(ag, tr, cfg, gens())
+    critic_same = all(torch.equal(a, b) for a, b in zip(critic_before, ag.q1.parameters()))
+    actor_same = all(torch.equal(a, b) for a, b in zip(actor_before, ag.actor.parameters()))
+    assert (critic_same, actor_same) == ((True, False) if flag == "q_shaping" else (False, True))
+
+
+def test_mixed_mode_uses_the_td_loss():
+    calls = []
+
+    def td():
+        calls.append(1)
+        return torch.zeros(P, requires_grad=True)
+
+    shape(agent(), toy_triples(), ShapingConfig(q_steps=7, policy_steps=0, q_mode="mixed"), gens(), td_loss=td)
+    assert len(calls) == 7
+
+
+def test_annealed_weight_decays_to_zero():
+    a = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100), start=1000)
+    assert a.weight(1000) == 1.0 and a.weight(1050) == 0.5 and a.weight(1100) == 0.0
+    assert a.extras(1200, gens()) == (None, None)
+    critic, actor = a.extras(1010, gens())
+    assert critic().shape == (P,) and actor().shape == (P,)
+
+
+def test_ranking_success_first_then_return():
+    returns = np.array([10.0, 50.0, 30.0, 50.0])
+    assert rank_members(returns, None) == [1, 3, 2, 0]
+    assert rank_members(returns, np.array([0.9, 0.1, 0.9, 0.0])) == [2, 0, 1, 3]

@@ -1,0 +1,128 @@
+"""The run loop: determinism, population == single runs, kill-and-resume == uninterrupted, learning."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from qshaping import cli
+from qshaping.run import RunError, Trainer, read_metrics
+
+DETERMINISTIC = ("step", "total_env_steps", "member", "return_mean", "return_std", "length_mean",
+                 "train_episodes", "train_return_mean", "critic_loss", "actor_loss")
+
+
+def run(cfg, path: Path) -> list[dict]:
+    Trainer.create(cfg, path).train()
+    return read_metrics(path)
+
+
+def test_same_seed_same_metrics_different_seed_different(tmp_path):
+    a = run(tiny_config(seed=1), tmp_path / "a")
+    b = run(tiny_config(seed=1), tmp_path / "b")
+    c = run(tiny_config(seed=2), tmp_path / "c")
+    assert len(a) == 3 and a == b
+    assert [r["return_mean"] for r in a] != [r["return_mean"] for r in c]
+
+
+def test_population_equals_single_runs_with_matching_seeds(tmp_path):
+    pop = run(tiny_config(seed=10, population=3), tmp_path / "pop")
+    for p in range(3):
+        single = run(tiny_config(seed=10 + p), tmp_path / f"single{p}")
+        mine = [r for r in pop if r["member"] == str(p)]
+        keys = [k for k in DETERMINISTIC if k not in ("member", "total_env_steps")]
+        assert [{k: r[k] for k in keys} for r in mine] == [{k: r[k] for k in keys} for r in single]
+        assert [int(r["total_env_steps"]) for r in mine] == [3 * int(r["step"]) for r in single]
+
+
+class Crash(Exception):
+    pass
+
+
+@pytest.mark.parametrize("crash_at", [50, 150, 333, 599])
+def test_resume_after_crash_equals_uninterrupted_run(tmp_path, monkeypatch, crash_at):
+    cfg = tiny_config(population=2)
+    full = run(cfg, tmp_path / "full")
+    trainer = Trainer.create(cfg, tmp_path / "crashed")
+    real_step = Trainer.step
+
+    def crashing_step(self):
+        if self.t == crash_at:
+            raise Crash()
+        real_step(self)
+
+    monkeypatch.setattr(Trainer, "step", crashing_step)
+    with pytest.raises(Crash):
+        trainer.train()
+    monkeypatch.setattr(Trainer, "step", real_step)
+    resumed = Trainer.resume(tmp_path / "crashed")
+    assert resumed.t == (crash_at // 100) * 100
+    resumed.train()
+    assert read_metrics(tmp_path / "crashed") == full
+    assert json.loads((tmp_path / "crashed" / "status.json").read_text())["status"] == "complete"
+
+
+TRAIN_ARGS = ["--task", "Pendulum-v1", "--steps", "3000", "--seed", "4", "--population", "2", "--hidden", "16", "16",
+              "--batch-size", "16", "--learning-starts", "100", "--eval-every", "1000", "--eval-episodes", "2",
+              "--checkpoint-every", "250", "--no-progress"]
+
+
+def test_kill_9_then_resume_equals_uninterrupted(tmp_path):
+    assert cli.main(["train", *TRAIN_ARGS, "--out", str(tmp_path / "full")]) == 0
+    out = tmp_path / "killed"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-m", "qshaping.cli", "train", *TRAIN_ARGS, "--out", str(out)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    latest = out / "checkpoints" / "latest.json"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        try:
+            if json.loads(latest.read_text())["step"] >= 1250:
+                break
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert json.loads(latest.read_text())["step"] < 3000, "the run finished before it could be killed"
+    assert cli.main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert read_metrics(out) == read_metrics(tmp_path / "full")
+
+
+def test_create_refuses_existing_run_and_resume_refuses_non_run(tmp_path):
+    cfg = tiny_config(steps=100)
+    run(cfg, tmp_path / "r")
+    with pytest.raises(RunError, match="already holds a run"):
+        Trainer.create(cfg, tmp_path / "r")
+    with pytest.raises(RunError, match="not a run folder"):
+        Trainer.resume(tmp_path / "nothing")
+
+
+def test_run_folder_contents(tmp_path):
+    run(tiny_config(steps=200), tmp_path / "r")
+    r = tmp_path / "r"
+    for name in ("config.json", "provenance.json", "metrics.csv", "status.json", "checkpoints/latest.json"):
+        assert (r / name).exists(), name
+    prov = json.loads((r / "provenance.json").read_text())
+    assert prov["seed"] == 3 and prov["versions"]["torch"]
+    assert any((r / "tb").iterdir())
+
+
+def test_ddpg_runs_on_the_same_backbone(tmp_path):
+    from qshaping.config import TD3Config
+
+    cfg = tiny_config(method="ddpg", td3={}, steps=300)
+    cfg = type(cfg)(**{**cfg.__dict__, "td3": TD3Config.ddpg(hidden=(16, 16), batch_size=16, learning_starts=100)})
+    t = Trainer.create(cfg, tmp_path / "d")
+    assert t.agent.q2 is None
+    t.train()
+    assert len(read_metrics(tmp_path / "d")) == 1
