@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -120,9 +121,9 @@ def test_run_folder_contents(tmp_path):
 def test_ddpg_runs_on_the_same_backbone(tmp_path):
     from qshaping.config import TD3Config
 
-    cfg = tiny_config(method="ddpg", td3={}, steps=300)
-    cfg = type(cfg)(**{**cfg.__dict__, "td3": TD3Config.ddpg(hidden=(16, 16), batch_size=16, learning_starts=100)})
+    cfg = dataclasses.replace(tiny_config(method="ddpg", steps=300),
+                              td3=TD3Config.ddpg(hidden=(16, 16), batch_size=16, learning_starts=100))
     t = Trainer.create(cfg, tmp_path / "d")
-    assert t.agent.q2 is None
+    assert t.agent.q2 is None and t.agent.cfg.policy_delay == 1
     t.train()
-    assert len(read_metrics(tmp_path / "d")) == 1
+    assert [r["step"] for r in read_metrics(tmp_path / "d")] == ["200", "300"]  # every 200 and at the end

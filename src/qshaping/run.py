@@ -281,8 +281,9 @@ class Trainer:
         """Evaluate, append one metrics row per member, and write TensorBoard scalars."""
         res = self.evaluate()
         st = self._stats
-        closs = np.mean(st.critic_loss, axis=0) if st.critic_loss else None
-        aloss = np.mean(st.actor_loss, axis=0) if st.actor_loss else None
+        # Per-member means over contiguous rows: the same summation order whatever the population size.
+        closs = np.ascontiguousarray(np.array(st.critic_loss, np.float64).T).mean(axis=1) if st.critic_loss else None
+        aloss = np.ascontiguousarray(np.array(st.actor_loss, np.float64).T).mean(axis=1) if st.actor_loss else None
         rows = []
         for i, mid in enumerate(self.member_ids):
             eps = [ret for (p, ret, _) in st.episodes if p == i]

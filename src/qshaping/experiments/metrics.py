@@ -1,0 +1,110 @@
+"""Sample-efficiency metrics over learning curves: the paper's "steps to 80% of peak", done two ways.
+
+- **first hit** (the paper): the first evaluation whose return reaches the threshold;
+- **sustained**: the first evaluation from which the return never falls below the threshold again. A
+  shaped agent that hits the threshold right after shaping and then collapses counts only when it is back
+  for good.
+
+The threshold is ``frac`` (0.8) of the *peak*: the best evaluation any baseline run reached (paper), passed
+in by the caller. Returns may be negative (Pendulum): the threshold is then placed between the worst return
+seen (``floor``) and the peak, ``floor + frac * (peak - floor)``, which equals ``frac * peak`` when the
+floor is 0.
+
+Two x-axes: per-agent steps (the paper's) and env steps *per reported agent*: all env steps the run used,
+dropped members included, divided by the number of members reported at the end. A population of 20 that
+keeps 10 after 15k steps costs ``t + 15k`` per reported agent at step ``t``; plain TD3 costs ``t``.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Optional, Sequence
+
+import numpy as np
+
+from qshaping.run import read_metrics
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One member's evaluation curve: per-agent steps, run-wide env steps per reported agent, returns."""
+
+    member: int
+    steps: np.ndarray
+    cost: np.ndarray  # env steps per reported agent at each evaluation
+    returns: np.ndarray
+    success: Optional[np.ndarray]
+
+
+def run_curves(run_dir: Path, final_only: bool = True) -> list[Curve]:
+    """The curves of a run's members; with ``final_only`` only members alive at the end (the reported ones)."""
+    rows = read_metrics(run_dir)
+    if not rows:
+        return []
+    last = max(int(r["step"]) for r in rows)
+    final = sorted({int(r["member"]) for r in rows if int(r["step"]) == last})
+    by: dict[int, list[dict]] = defaultdict(list)
+    for r in rows:
+        by[int(r["member"])].append(r)
+    out = []
+    for m, rs in sorted(by.items()):
+        if final_only and m not in final:
+            continue
+        succ = [r["success_rate"] for r in rs]
+        out.append(Curve(member=m, steps=np.array([int(r["step"]) for r in rs]),
+                         cost=np.array([int(r["total_env_steps"]) / len(final) for r in rs]),
+                         returns=np.array([float(r["return_mean"]) for r in rs]),
+                         success=np.array([float(x) for x in succ]) if all(x != "" for x in succ) else None))
+    return out
+
+
+def threshold(peak: float, floor: float = 0.0, frac: float = 0.8) -> float:
+    """``floor + frac * (peak - floor)``: 80% of the way from ``floor`` to the peak."""
+    return floor + frac * (peak - floor)
+
+
+def first_hit(x: np.ndarray, y: np.ndarray, thr: float) -> Optional[float]:
+    """x of the first evaluation with ``y >= thr`` (None if never)."""
+    hit = np.flatnonzero(np.asarray(y) >= thr)
+    return float(np.asarray(x)[hit[0]]) if hit.size else None
+
+
+def sustained_hit(x: np.ndarray, y: np.ndarray, thr: float) -> Optional[float]:
+    """x of the first evaluation after which ``y`` never falls below ``thr`` (None if the last one is below)."""
+    y = np.asarray(y)
+    below = np.flatnonzero(y < thr)
+    if below.size == 0:
+        return float(np.asarray(x)[0]) if y.size else None
+    i = below[-1] + 1
+    return float(np.asarray(x)[i]) if i < y.size else None
+
+
+def mean_curve(curves: Sequence[Curve], axis: str = "steps") -> tuple[np.ndarray, np.ndarray]:
+    """(x, mean return over members) on the shared evaluation grid; ``axis`` is ``steps`` or ``cost``."""
+    n = min(len(c.returns) for c in curves)
+    x = getattr(curves[0], axis)[-n:]
+    return x, np.mean([c.returns[-n:] for c in curves], axis=0)
+
+
+def steps_to_threshold(curves: Sequence[Curve], thr: float) -> dict[str, Optional[float]]:
+    """The four numbers for one method: {first, sustained} x {per-agent steps, env steps per reported agent}.
+
+    Computed on the members' mean curve (the paper averages its runs' curves).
+    """
+    out: dict[str, Optional[float]] = {}
+    for axis in ("steps", "cost"):
+        x, y = mean_curve(curves, axis)
+        out[f"first_{axis}"] = first_hit(x, y, thr)
+        out[f"sustained_{axis}"] = sustained_hit(x, y, thr)
+    return out
+
+
+def bootstrap_ci(values: Iterable[float], n_boot: int = 2000, seed: int = 0, alpha: float = 0.05
+                 ) -> tuple[float, float, float]:
+    """Mean and percentile-bootstrap (1 - alpha) interval of ``values``."""
+    v = np.asarray(list(values), float)
+    rng = np.random.default_rng(seed)
+    boots = rng.choice(v, size=(n_boot, v.size), replace=True).mean(axis=1)
+    return float(v.mean()), float(np.quantile(boots, alpha / 2)), float(np.quantile(boots, 1 - alpha / 2))
