@@ -20,37 +20,41 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from qshaping.config import RunConfig
+from qshaping.config import RunConfig, ShapingConfig
 from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.run import Event, RunError, Trainer, atomic_write_text
 from qshaping.seeding import SeedTree
 from qshaping.shaping.phases import rank_members, shape, triples_from_set
+from qshaping.tasks import Task
 
 HEURISTIC_DIR = "heuristic"
 PROGRAM = "program.py"
 
 
 # -- the heuristic program of a run ----------------------------------------------------------------------
-def prepare_heuristic(trainer: Trainer) -> Path:
-    """Obtain the run's heuristic program from its provider (once) and store it with its records."""
-    cfg = trainer.cfg
-    hdir = trainer.run_dir / HEURISTIC_DIR
-    program = hdir / PROGRAM
-    if program.exists():
-        return program
+def obtain_program(task: Task, sc: ShapingConfig, seed: int, record_dir: Path) -> str:
+    """Ask ``sc.heuristic``'s provider for a program that passes the contract; records go to ``record_dir``."""
     from qshaping.heuristics.pipeline import HeuristicsUnavailable, obtain_heuristics, sample_states
     from qshaping.heuristics.providers import parse_provider_spec
 
-    hdir.mkdir(parents=True, exist_ok=True)
-    sc = cfg.shaping
     provider = parse_provider_spec(sc.heuristic)
-    states = sample_states(trainer.task, 500, cfg.seed)
+    states = sample_states(task, 500, seed)
     try:
-        result = obtain_heuristics(provider, trainer.task, states, samples=sc.samples, retries=sc.retries,
-                                   seed=cfg.seed, record_dir=hdir / "records")
+        result = obtain_heuristics(provider, task, states, samples=sc.samples, retries=sc.retries, seed=seed,
+                                   record_dir=record_dir)
     except HeuristicsUnavailable as e:
-        raise RunError(f"no usable heuristic from {sc.heuristic!r}: {e} (records in {hdir / 'records'})") from e
-    atomic_write_text(program, result.code)
+        raise RunError(f"no usable heuristic from {sc.heuristic!r}: {e} (records in {record_dir})") from e
+    return result.code
+
+
+def prepare_heuristic(trainer: Trainer) -> Path:
+    """Obtain the run's heuristic program from its provider (once) and store it with its records."""
+    hdir = trainer.run_dir / HEURISTIC_DIR
+    program = hdir / PROGRAM
+    if not program.exists():
+        hdir.mkdir(parents=True, exist_ok=True)
+        code = obtain_program(trainer.task, trainer.cfg.shaping, trainer.cfg.seed, hdir / "records")
+        atomic_write_text(program, code)
     return program
 
 

@@ -1,0 +1,112 @@
+"""Q-shaping (library heuristic) against TD3 with the same seeds: steps to 80% of the peak, both accountings.
+
+For each task: TD3 with K members (= K single runs with seeds s..s+K-1) against Q-shaping with P members
+(same first seeds) that keeps K at the selection step (or P = K without selection). Prints, per method, the
+mean learning curve and the four numbers: first hit / sustained, in per-agent steps and in env steps per
+reported agent (every member's steps counted, the dropped ones too). The peak is the best mean-curve
+evaluation of any method in the comparison (the paper uses the best baseline; on tasks where TD3 never
+leaves a do-nothing optimum, e.g. MountainCarContinuous, that would make the threshold trivial).
+
+Usage (each run in its own run folder under --out, resumable):
+  python benchmarks/sample_efficiency.py --task Pendulum-v1 --steps 20000 --seeds 2 [--population 4 --keep 2]
+      [--variant mixed|sequential] [--anneal-steps N] [--q-target literal|advantage] [--methods td3 qshaping]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from qshaping.config import EvalConfig, RunConfig, SelectionConfig, ShapingConfig, TD3Config
+from qshaping.experiments.metrics import mean_curve, run_curves, steps_to_threshold, threshold
+from qshaping.heuristics.library import library_path
+from qshaping.methods import HEURISTIC_DIR, PROGRAM, events_for
+from qshaping.run import Trainer, atomic_write_text
+
+
+def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
+    """Train (or resume, or reuse) one method's run; returns its folder."""
+    qs = method != "td3"
+    P = args.population if qs else args.seeds
+    shaping = None
+    if qs:
+        shaping = ShapingConfig(at=tuple(args.shape_at), q_mode=args.variant, q_target=args.q_target,
+                                anneal_steps=args.anneal_steps, q_steps=args.q_steps, policy_steps=args.policy_steps,
+                                sync_targets=not args.no_sync)
+    selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
+    cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
+                    population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts),
+                    eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes),
+                    shaping=shaping, selection=selection)
+    run_dir = out / method
+    if (run_dir / "status.json").exists() and json.loads((run_dir / "status.json").read_text())["status"] == "complete":
+        return run_dir
+    if (run_dir / "config.json").exists():
+        tr = Trainer.resume(run_dir, events_for)
+    else:
+        tr = Trainer.create(cfg, run_dir, events_for(cfg))
+        if qs:  # the hand-written library program (provenance: qshaping developers), no provider involved
+            (run_dir / HEURISTIC_DIR).mkdir(exist_ok=True)
+            atomic_write_text(run_dir / HEURISTIC_DIR / PROGRAM, library_path(args.task).read_text())
+    t0 = time.time()
+    tr.train(progress=False)
+    print(f"[{method}] trained in {time.time() - t0:.0f} s -> {run_dir}", flush=True)
+    return run_dir
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="Pendulum-v1")
+    ap.add_argument("--steps", type=int, default=20_000)
+    ap.add_argument("--seeds", type=int, default=2, help="reported agents per method (K)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--population", type=int, default=None, help="Q-shaping members (default K: no selection)")
+    ap.add_argument("--select-at", type=int, default=15_000)
+    ap.add_argument("--shape-at", type=int, nargs="+", default=[5_000])
+    ap.add_argument("--learning-starts", type=int, default=5_000)
+    ap.add_argument("--variant", choices=ShapingConfig.Q_MODES, default="mixed")
+    ap.add_argument("--q-target", choices=ShapingConfig.Q_TARGETS, default="literal")
+    ap.add_argument("--anneal-steps", type=int, default=0)
+    ap.add_argument("--q-steps", type=int, default=1_000)
+    ap.add_argument("--policy-steps", type=int, default=1_000)
+    ap.add_argument("--no-sync", action="store_true", help="do not copy shaped nets into the targets")
+    ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    ap.add_argument("--eval-every", type=int, default=2_500)
+    ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--methods", nargs="+", default=["td3", "qshaping"])
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    args.population = args.population or args.seeds
+    torch.set_num_threads(1)
+    out = Path(args.out or f"benchmarks/results/se-{args.task}")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"{args.task}: {args.steps} steps, K={args.seeds} reported agents, Q-shaping P={args.population}, "
+          f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync}",
+          flush=True)
+    curves = {m: run_curves(run_method(m, args, out)) for m in args.methods}
+    means = {m: mean_curve(c) for m, c in curves.items()}
+    peak = max(float(np.max(y)) for _, y in means.values())
+    floor = min(float(np.min(y)) for _, y in means.values())
+    thr = threshold(peak, floor)
+    print(f"peak {peak:.1f}, floor {floor:.1f}, 80% threshold {thr:.1f}")
+    for m, (x, y) in means.items():
+        print(f"{m:9s} curve: " + " ".join(f"{int(a)}:{b:.0f}" for a, b in zip(x, y)))
+    print(f"{'method':9s} {'first/agent':>12s} {'sustained/agent':>16s} {'first/cost':>11s} {'sustained/cost':>15s}")
+    res = {}
+    for m, c in curves.items():
+        r = steps_to_threshold(c, thr)
+        res[m] = r
+        f = lambda v: "never" if v is None else f"{int(v)}"  # noqa: E731
+        print(f"{m:9s} {f(r['first_steps']):>12s} {f(r['sustained_steps']):>16s} {f(r['first_cost']):>11s} "
+              f"{f(r['sustained_cost']):>15s}")
+    (out / "summary.json").write_text(json.dumps({"threshold": thr, "peak": peak, "floor": floor, "results": res,
+                                                  "args": vars(args)}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

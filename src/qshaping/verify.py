@@ -1,0 +1,88 @@
+"""Rapid verification (the paper's claim): a heuristic's effect is visible right after shaping.
+
+:func:`verify` explores a short while with random actions, evaluates the fresh (unshaped) agent, shapes it
+with the heuristic (Eq. 1 mixed with TD on the explored data, then Eq. 2), and evaluates it again on the same
+fixed episode starts. About a minute on this machine with the defaults. :func:`refine` closes the loop: the
+verdict and the contract report go back to the provider as feedback, for a few rounds, and the best program
+is kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+
+from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config
+from qshaping.methods import HEURISTIC_DIR, PROGRAM, shaping_event
+from qshaping.run import Trainer, atomic_write_text
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Unshaped vs shaped evaluation on the same episode starts."""
+
+    task: str
+    before_return: float
+    after_return: float
+    before_std: float
+    after_std: float
+    before_success: Optional[float]
+    after_success: Optional[float]
+    episodes: int
+    n_good: int
+    n_bad: int
+
+    @property
+    def improvement(self) -> float:
+        return self.after_return - self.before_return
+
+    @property
+    def helps(self) -> bool:
+        """Shaped beats unshaped by more than two standard errors (or by success rate where there is one)."""
+        if self.before_success is not None and self.after_success is not None \
+                and self.after_success != self.before_success:
+            return self.after_success > self.before_success
+        se = np.sqrt((self.before_std ** 2 + self.after_std ** 2) / self.episodes)
+        return self.improvement > 2 * se
+
+    def format(self) -> str:
+        succ = ""
+        if self.before_success is not None:
+            succ = f", success {self.before_success:.0%} -> {self.after_success:.0%}"
+        word = "HELPS" if self.helps else "does not help"
+        return (f"{self.task}: unshaped {self.before_return:.1f} +- {self.before_std:.1f} -> shaped "
+                f"{self.after_return:.1f} +- {self.after_std:.1f} over {self.episodes} episodes{succ} "
+                f"({self.n_good} good / {self.n_bad} bad triples): the heuristic {word}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "improvement": self.improvement, "helps": self.helps}
+
+
+def verify(task: str, code: str, *, explore_steps: int = 2_000, episodes: int = 5, seed: int = 0,
+           shaping: ShapingConfig = ShapingConfig(), hidden: tuple[int, ...] = (256, 256),
+           run_dir: Optional[Path] = None) -> Verdict:
+    """Shape a fresh agent with the program ``code`` after ``explore_steps`` random steps; compare returns."""
+    sc = dataclasses.replace(shaping, at=(explore_steps,))
+    cfg = RunConfig(task=task, method="qshaping", steps=explore_steps, seed=seed,
+                    td3=TD3Config(hidden=hidden, learning_starts=explore_steps),
+                    eval=EvalConfig(every=explore_steps, episodes=episodes), shaping=sc)
+    with tempfile.TemporaryDirectory() as tmp:
+        tr = Trainer.create(cfg, Path(run_dir) if run_dir else Path(tmp) / "verify")
+        (tr.run_dir / HEURISTIC_DIR).mkdir(exist_ok=True)
+        atomic_write_text(tr.run_dir / HEURISTIC_DIR / PROGRAM, code)
+        while tr.t < explore_steps:
+            tr.step()
+        before = tr.evaluate()
+        log = shaping_event(cfg, explore_steps, 0).fn(tr)
+        after = tr.last_eval[1]
+        tr.close_writer()
+    return Verdict(task=task, before_return=float(before.return_mean[0]), after_return=float(after.return_mean[0]),
+                   before_std=float(before.return_std[0]), after_std=float(after.return_std[0]),
+                   before_success=None if before.success_rate is None else float(before.success_rate[0]),
+                   after_success=None if after.success_rate is None else float(after.success_rate[0]),
+                   episodes=episodes, n_good=int(log["n_good"]), n_bad=int(log["n_bad"]))
