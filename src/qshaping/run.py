@@ -111,9 +111,11 @@ def atomic_write_text(path: Path, text: str) -> None:
 class Trainer:
     """A population run: build it with :meth:`create` (new folder) or :meth:`resume` (existing folder)."""
 
-    def __init__(self, cfg: RunConfig, run_dir: Path, events: Sequence[Event] = (), task: Optional[Task] = None):
+    def __init__(self, cfg: RunConfig, run_dir: Path, events: Sequence[Event] = (), task: Optional[Task] = None,
+                 eval_task: Optional[Task] = None):
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.task = task or get_task(cfg.task)
+        self.eval_task = eval_task or self.task  # e.g. the true-reward task when training on a shaped reward
         P = cfg.population
         # Member p draws every stream from SeedTree(seed + p): a population of P with seed s is exactly P
         # single runs with seeds s .. s+P-1 (space population seeds by P to keep members disjoint).
@@ -151,13 +153,13 @@ class Trainer:
     # -- construction ---------------------------------------------------------------------------------
     @classmethod
     def create(cls, cfg: RunConfig, run_dir: Path, events: Sequence[Event] = (), task: Optional[Task] = None,
-               argv: Optional[Sequence[str]] = None) -> "Trainer":
+               argv: Optional[Sequence[str]] = None, eval_task: Optional[Task] = None) -> "Trainer":
         """Start a new run in ``run_dir`` (which must not hold a run already)."""
         run_dir = Path(run_dir)
         if (run_dir / "config.json").exists():
             raise RunError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it, "
                            f"or choose another --out")
-        trainer = cls(cfg, run_dir, events, task)
+        trainer = cls(cfg, run_dir, events, task, eval_task)
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         save_config(cfg, run_dir / "config.json")
         atomic_write_text(run_dir / "provenance.json", json.dumps(provenance(cfg, argv), indent=2) + "\n")
@@ -167,13 +169,16 @@ class Trainer:
         return trainer
 
     @classmethod
-    def resume(cls, run_dir: Path, events_for: Callable[[RunConfig], Sequence[Event]] = lambda cfg: ()) -> "Trainer":
-        """Continue the run in ``run_dir`` from its latest complete checkpoint (or from scratch if none)."""
+    def resume(cls, run_dir: Path, events_for: Callable[[RunConfig], Sequence[Event]] = lambda cfg: (),
+               task: Optional[Task] = None, eval_task: Optional[Task] = None) -> "Trainer":
+        """Continue the run in ``run_dir`` from its latest complete checkpoint (or from scratch if none).
+
+        ``task``/``eval_task`` are needed only for runs created with custom Task objects."""
         run_dir = Path(run_dir)
         if not (run_dir / "config.json").exists():
             raise RunError(f"{run_dir} is not a run folder (no config.json)")
         cfg = load_config(run_dir / "config.json")
-        trainer = cls(cfg, run_dir, events_for(cfg))
+        trainer = cls(cfg, run_dir, events_for(cfg), task, eval_task)
         ckpt = trainer._latest_checkpoint()
         if ckpt is not None:
             trainer._load_checkpoint(ckpt)
@@ -270,7 +275,7 @@ class Trainer:
     def evaluate(self) -> EvalResult:
         """Evaluate every live member (deterministic policy, fixed eval seeds)."""
         if self._eval_envs is None:
-            self._eval_envs = [self.task.make() for _ in range(len(self.member_ids))]
+            self._eval_envs = [self.eval_task.make() for _ in range(len(self.member_ids))]
         res = evaluate_members(self.agent.act, self._eval_envs[:len(self.member_ids)], self.scaler,
                                self.cfg.eval.episodes, self.cfg.eval.seed, self.task.success_key)
         self.eval_env_steps += res.env_steps

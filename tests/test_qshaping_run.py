@@ -1,0 +1,127 @@
+"""Q-shaping end to end on a tiny budget: phases, selection, honest step accounting, resume in every phase."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from qshaping import cli, methods
+from qshaping.config import SelectionConfig, ShapingConfig
+from qshaping.heuristics.library import library_path
+from qshaping.methods import HEURISTIC_DIR, PROGRAM, event_log, events_for
+from qshaping.run import Trainer, atomic_write_text, read_metrics
+from qshaping.shaping import phases
+
+
+def qs_config(**over):
+    shaping = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=100, n_states=300)
+    base = dict(method="qshaping", population=4, steps=600, shaping=shaping, selection=SelectionConfig(at=400, keep=2))
+    base.update(over)
+    return tiny_config(**base)
+
+
+def create(cfg, path):
+    tr = Trainer.create(cfg, path, events_for(cfg))
+    (path / HEURISTIC_DIR).mkdir()
+    atomic_write_text(path / HEURISTIC_DIR / PROGRAM, library_path(cfg.task).read_text())
+    return tr
+
+
+def test_phases_selection_and_accounting(full_run):
+    rows = read_metrics(full_run)
+    log = event_log(full_run)
+    assert [e["event"] for e in log] == ["shaping0", "selection"]
+    shaping, selection = log
+    assert shaping["step"] == 200 and shaping["n_good"] > 0 and len(shaping["eval_after"]) == 4
+    assert shaping["q_shaping_loss"] and shaping["policy_shaping_loss"]
+    at400 = {int(r["member"]): float(r["return_mean"]) for r in rows if r["step"] == "400"}
+    best2 = sorted(sorted(at400, key=lambda m: -at400[m])[:2])
+    assert selection["kept"] == best2 and sorted(selection["dropped"]) == sorted(set(at400) - set(best2))
+    final = [r for r in rows if r["step"] == "600"]
+    assert sorted(int(r["member"]) for r in final) == best2  # dropped members keep their earlier rows only
+    assert {int(r["member"]) for r in rows if r["step"] == "200"} == {0, 1, 2, 3}
+    # honest accounting: every member's steps count, the dropped ones' too
+    assert all(int(r["total_env_steps"]) == 4 * 400 + 2 * 200 for r in final)
+    assert (full_run / HEURISTIC_DIR / "shaping0.npz").exists()
+
+
+def test_baseline_with_the_same_selection(tmp_path):
+    cfg = tiny_config(population=3, steps=400, selection=SelectionConfig(at=200, keep=1))
+    Trainer.create(cfg, tmp_path / "b", events_for(cfg)).train()
+    assert [e["event"] for e in event_log(tmp_path / "b")] == ["selection"]
+    assert len([r for r in read_metrics(tmp_path / "b") if r["step"] == "400"]) == 1
+
+
+class Crash(Exception):
+    pass
+
+
+def _crash_in(monkeypatch, where):
+    if where == "shaping":
+        real = phases.shape
+
+        def boom(*a, **k):
+            real(*a, **k)
+            raise Crash()
+        monkeypatch.setattr(methods, "shape", boom)
+    elif where == "selection":
+        def boom(self, index):
+            raise Crash()
+        monkeypatch.setattr(Trainer, "select_members", boom)
+    else:
+        real_step = Trainer.step
+
+        def boom(self):
+            if self.t == where:
+                raise Crash()
+            real_step(self)
+        monkeypatch.setattr(Trainer, "step", boom)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("qs") / "full"
+    create(qs_config(), path).train()
+    return path
+
+
+@pytest.mark.parametrize("where", [150, "shaping", 333, "selection", 555])
+def test_resume_in_every_phase_equals_uninterrupted(tmp_path, monkeypatch, where, full_run):
+    cfg = qs_config()
+    with monkeypatch.context() as m:
+        _crash_in(m, where)
+        with pytest.raises(Crash):
+            create(cfg, tmp_path / "crashed").train()
+
+    def no_provider(*a, **k):
+        raise AssertionError("the provider was asked again on resume")
+    monkeypatch.setattr(methods, "obtain_program", no_provider)
+    Trainer.resume(tmp_path / "crashed", events_for).train()
+    assert read_metrics(tmp_path / "crashed") == read_metrics(full_run)
+    assert event_log(tmp_path / "crashed") == event_log(full_run)
+
+
+def test_cli_ablation_flags_build_the_right_config():
+    p = cli.build_parser()
+    base = ["train", "--task", "Pendulum-v1", "--method", "qshaping", "--steps", "100"]
+    cfg = cli.config_from_args(p.parse_args(base))
+    assert cfg.population == 20 and cfg.selection == SelectionConfig(at=15_000, keep=10)
+    assert cfg.shaping.q_shaping and cfg.shaping.policy_shaping
+    cfg = cli.config_from_args(p.parse_args(base + ["--no-q-shaping", "--no-policy-shaping", "--no-selection"]))
+    assert (cfg.shaping.q_shaping, cfg.shaping.policy_shaping, cfg.selection) == (False, False, None)
+    td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100"]))
+    assert td3.method == "td3" and td3.shaping is None and td3.selection.keep == 2
+
+
+def test_ablated_phases_leave_the_networks_alone(tmp_path):
+    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, q_shaping=False, policy_shaping=False,
+                       sync_targets=False, n_states=300)
+    cfg = qs_config(shaping=sc, selection=None, steps=200, population=2)
+    tr = create(cfg, tmp_path / "a")
+    tr.train()
+    before = [p.detach().clone() for p in tr.agent.parameters()]
+    methods.shaping_event(cfg, 200, 0).fn(tr)
+    assert all(np.array_equal(a.numpy(), b.detach().numpy()) for a, b in zip(before, tr.agent.parameters()))
