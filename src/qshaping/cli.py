@@ -140,18 +140,46 @@ def print_run_summary(run_dir: Path) -> None:
 
 
 # -- demo ------------------------------------------------------------------------------------------------
+DEMO_TASK = "MountainCarContinuous-v0"
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Train TD3 briefly on Pendulum-v1 (the embedded default) and print where the results are."""
-    from qshaping.methods import events_for
-    from qshaping.run import Trainer, default_run_dir
+    """Q-shaping (library heuristic) vs TD3 on the embedded default: same seed, same backbone, a PNG."""
+    from qshaping.experiments.metrics import mean_curve, run_curves, steps_to_threshold, threshold
+    from qshaping.experiments.plots import plot_learning_curves
+    from qshaping.methods import events_for, prepare
+    from qshaping.run import Trainer
 
     _set_threads(args.threads)
-    cfg = RunConfig(task="Pendulum-v1", method="td3", steps=args.steps, seed=0,
-                    td3=TD3Config(hidden=(64, 64), learning_starts=1000), eval=EvalConfig(every=2000, episodes=5))
-    out = Path(args.out) if args.out else default_run_dir(cfg, Path("runs/demo"))
-    trainer = Trainer.create(cfg, out, events_for(cfg), argv=sys.argv)
-    trainer.train(progress=True)
-    print_run_summary(out)
+    root = Path(args.out) if args.out else Path("runs/demo")
+    common = dict(task=args.task, steps=args.steps, seed=0, td3=TD3Config(hidden=tuple(args.hidden)),
+                  eval=EvalConfig(every=args.eval_every, episodes=5))
+    cfgs = {"td3": RunConfig(method="td3", **common),
+            "qshaping": RunConfig(method="qshaping", shaping=ShapingConfig(heuristic="library"), **common)}
+    runs = {}
+    for name, cfg in cfgs.items():
+        run_dir = root / name
+        if (run_dir / "config.json").exists():
+            trainer = Trainer.resume(run_dir, events_for)
+        else:
+            trainer = Trainer.create(cfg, run_dir, events_for(cfg), argv=sys.argv)
+        prepare(trainer)
+        trainer.train(progress=True)
+        runs[name] = run_dir
+    curves = {k: run_curves(v) for k, v in runs.items()}
+    means = {k: mean_curve(c) for k, c in curves.items()}
+    peak = max(float(y.max()) for _, y in means.values())
+    floor = min(float(y.min()) for _, y in means.values())
+    thr = threshold(peak, floor)
+    png = plot_learning_curves(runs, root / "learning_curves.png", title=f"{args.task}: Q-shaping vs TD3 (seed 0)",
+                               threshold=thr)
+    print(f"\n{args.task}, {args.steps} steps, seed 0; 80% of peak ({peak:.1f}) = {thr:.1f}")
+    for k, (x, y) in means.items():
+        hit = steps_to_threshold(curves[k], thr)
+        fmt = lambda v: "never" if v is None else str(int(v))  # noqa: E731
+        print(f"  {k:9s} returns " + " ".join(f"{int(a)}:{b:.1f}" for a, b in zip(x, y))
+              + f" | steps to threshold: first {fmt(hit['first_steps'])}, sustained {fmt(hit['sustained_steps'])}")
+    print(f"learning curves: {png}\nrun folders: {', '.join(str(v) for v in runs.values())}")
     return 0
 
 
@@ -174,9 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(fn=cmd_train)
 
-    p = sub.add_parser("demo", help="a short run on the embedded default, printing where results are")
+    p = sub.add_parser("demo", help="Q-shaping vs TD3 on the embedded default: curves, a PNG, the comparison")
+    p.add_argument("--task", default=DEMO_TASK)
     p.add_argument("--steps", type=int, default=10_000)
-    p.add_argument("--out", default=None)
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    p.add_argument("--eval-every", type=int, default=2_500)
+    p.add_argument("--out", default=None, help="folder for both runs and the PNG (default runs/demo)")
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(fn=cmd_demo)
 

@@ -34,17 +34,17 @@ PROGRAM = "program.py"
 # -- the heuristic program of a run ----------------------------------------------------------------------
 def obtain_program(task: Task, sc: ShapingConfig, seed: int, record_dir: Path) -> str:
     """Ask ``sc.heuristic``'s provider for a program that passes the contract; records go to ``record_dir``."""
-    from qshaping.heuristics.pipeline import HeuristicsUnavailable, obtain_heuristics, sample_states
-    from qshaping.heuristics.providers import parse_provider_spec
+    from qshaping.heuristics.pipeline import HeuristicsNotObtained, obtain_heuristics, sample_states
+    from qshaping.heuristics.providers import ProviderError, parse_provider_spec
 
-    provider = parse_provider_spec(sc.heuristic)
-    states = sample_states(task, 500, seed)
     try:
+        provider = parse_provider_spec(sc.heuristic)
+        states = sample_states(task, 500, seed)
         result = obtain_heuristics(provider, task, states, samples=sc.samples, retries=sc.retries, seed=seed,
                                    record_dir=record_dir)
-    except HeuristicsUnavailable as e:
+        return result.best.code
+    except (HeuristicsNotObtained, ProviderError) as e:
         raise RunError(f"no usable heuristic from {sc.heuristic!r}: {e} (records in {record_dir})") from e
-    return result.code
 
 
 def prepare_heuristic(trainer: Trainer) -> Path:
