@@ -102,7 +102,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     if wants_selection and not args.no_selection:
         sel = {"keep": args.keep or max(1, population // 2), "at": args.select_at}
         selection = SelectionConfig(**{k: v for k, v in sel.items() if v is not None})
-    return RunConfig(task=task.id, method=args.method, steps=args.steps or task.default_steps, seed=args.seed,
+    return RunConfig(task=task.id, method=args.method, steps=args.steps if args.steps is not None else task.default_steps, seed=args.seed,
                      population=population, td3=td3, eval=ev, checkpoint_every=args.checkpoint_every,
                      shaping=shaping, selection=selection)
 

@@ -1,5 +1,7 @@
 """Heuristic for InvertedPendulum-v5. Provenance: hand-written reference program by the qshaping developers (not LLM output), 2026-12-12."""
 import numpy as np
+# Allowed imports: numpy, math, random, itertools, functools, collections, dataclasses, typing.
+# No file, network or process access; no attribute names that start with "_" (except __init__).
 
 TASK = "InvertedPendulum-v5"
 OBS_DIM = 4
@@ -32,7 +34,7 @@ def heuristic(states: np.ndarray, rng: np.random.Generator) -> dict:
         states = states[np.sort(rng.choice(len(states), MAX_GIVEN, replace=False))]
     s = np.concatenate([states, _synthesise(min(len(states), 500), rng)])
     a = _controller(s)
-    margin = np.clip(1.0 - np.abs(s[:, 1]) / 0.2, 0.0, 1.0)     # how far from falling over
+    margin = np.clip(1.0 - np.absolute(s[:, 1]) / 0.2, 0.0, 1.0)     # how far from falling over
     q_good = Q_GOOD * (0.3 + 0.7 * margin)
 
     a_noisy = np.clip(a + rng.normal(0.0, 0.3, a.shape), -MAX_FORCE, MAX_FORCE)

@@ -1,5 +1,7 @@
 """Heuristic for MountainCarContinuous-v0. Provenance: hand-written reference program by the qshaping developers (not LLM output), 2026-12-12."""
 import numpy as np
+# Allowed imports: numpy, math, random, itertools, functools, collections, dataclasses, typing.
+# No file, network or process access; no attribute names that start with "_" (except __init__).
 
 TASK = "MountainCarContinuous-v0"
 OBS_DIM = 2

@@ -1,5 +1,7 @@
 """Heuristic for Pendulum-v1. Provenance: hand-written reference program by the qshaping developers (not LLM output), 2026-12-12."""
 import numpy as np
+# Allowed imports: numpy, math, random, itertools, functools, collections, dataclasses, typing.
+# No file, network or process access; no attribute names that start with "_" (except __init__).
 
 TASK = "Pendulum-v1"
 OBS_DIM = 3
@@ -20,7 +22,7 @@ def _controller(s):
     energy = 0.5 * thd ** 2 + 15.0 * cos_t          # 15 at rest upright
     # pump: torque along the velocity while below the top's energy, against it when above
     pump = MAX_TORQUE * np.sign(thd * (15.0 - energy) + 1e-9 * (thd == 0))
-    pump = np.where(np.abs(thd) < 1e-3, MAX_TORQUE, pump)   # at rest at the bottom: kick
+    pump = np.where(np.absolute(thd) < 1e-3, MAX_TORQUE, pump)   # at rest at the bottom: kick
     pd = -(10.0 * th + 2.0 * thd)
     u = np.where(cos_t > 0.8, pd, pump)
     return np.clip(u, -MAX_TORQUE, MAX_TORQUE)[:, None]
@@ -51,7 +53,7 @@ def heuristic(states: np.ndarray, rng: np.random.Generator) -> dict:
     # a torque at least 1.5 away from the controller's (the far side of the range)
     far = np.where(a[:, 0] > 0, rng.uniform(-MAX_TORQUE, -0.5, len(s)), rng.uniform(0.5, MAX_TORQUE, len(s)))
     far = np.clip(far, np.maximum(-MAX_TORQUE, a[:, 0] - 4.0), MAX_TORQUE)[:, None]
-    far = np.where(np.abs(far - a) < 1.5, a_opp, far)
+    far = np.where(np.absolute(far - a) < 1.5, a_opp, far)
     bad_states = np.concatenate([s, s])
     bad_actions = np.concatenate([a_opp, far])
     q_bad = -Q_BAD * (0.3 + 0.7 * upright)

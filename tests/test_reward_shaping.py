@@ -1,0 +1,150 @@
+"""Reward shaping from heuristic triples: the bonus, the wrapper's pass-through, and true-reward evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from qshaping.agents.evaluate import evaluate_members
+from qshaping.heuristics.heuristic_set import HeuristicSet
+from qshaping.heuristics.pipeline import sample_states
+from qshaping.reward_shaping import (HeuristicQEstimator, HeuristicRewardWrapper, RewardShapingSpec,
+                                     create_reward_shaped_run, read_reward_shaping, resume_reward_shaped_run,
+                                     reward_shaped_task)
+from qshaping.run import Trainer, read_metrics
+from qshaping.tasks import TaskError, get_task
+
+Q = 10.0
+GOOD_A, BAD_A = 1.5, -1.5
+
+
+@pytest.fixture(scope="module")
+def task():
+    return get_task("Pendulum-v1")
+
+
+@pytest.fixture(scope="module")
+def hs(task):
+    """Good: torque +1.5 (Q = +10) at 200 states of a seeded random rollout; bad: torque -1.5 (Q = -10) there."""
+    s = sample_states(task, 200, seed=0).astype(np.float32)
+    n = len(s)
+    return HeuristicSet(good_states=s, good_actions=np.full((n, 1), GOOD_A, np.float32),
+                        good_q=np.full(n, Q, np.float32), bad_states=s.copy(),
+                        bad_actions=np.full((n, 1), BAD_A, np.float32), bad_q=np.full(n, -Q, np.float32))
+
+
+def test_estimate_follows_the_triples_and_fades_far_from_them(task, hs):
+    low, high = task.action_bounds()
+    est = HeuristicQEstimator(hs, low, high)
+    s = hs.good_states[:20]
+    q_good = est(s, np.full((20, 1), GOOD_A))
+    q_bad = est(s, np.full((20, 1), BAD_A))
+    assert np.all(q_good > 0.8 * Q) and np.all(q_good <= Q + 1e-6)
+    assert np.all(q_bad < -0.8 * Q) and np.all(q_bad >= -Q - 1e-6)
+    far = est(np.array([[1.0, 0.0, 500.0]]), np.array([[GOOD_A]]))  # angular velocity far outside the set
+    assert abs(far[0]) < 1e-3 * Q
+
+
+def test_wrapper_adds_the_bonus_and_passes_everything_else_through(task, hs):
+    weight, gamma = 2.0, 0.99
+    shaped = HeuristicRewardWrapper(task.make(), hs, weight, gamma)
+    plain = task.make()
+    o1, _ = shaped.reset(seed=0)
+    o2, _ = plain.reset(seed=0)
+    np.testing.assert_array_equal(o1, o2)
+    rng = np.random.default_rng(1)
+    signs = []
+    for t in range(200):  # a whole episode: truncation at 200 must pass through too
+        a = np.array([GOOD_A if t % 2 == 0 else BAD_A], np.float32) if t < 20 else rng.uniform(-2, 2, 1).astype(
+            np.float32)
+        expected = weight * (1 - gamma) * shaped.estimator(o1[None], a[None])[0]
+        o1, r1, term1, trunc1, info = shaped.step(a)
+        o2, r2, term2, trunc2, _ = plain.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        assert (term1, trunc1) == (term2, trunc2)
+        assert info["true_reward"] == pytest.approx(r2)
+        assert info["heuristic_bonus"] == pytest.approx(expected)
+        assert r1 == pytest.approx(r2 + expected)
+        if t < 20:
+            signs.append(np.sign(info["heuristic_bonus"]))
+    assert trunc1 and not term1
+    assert signs == [1.0, -1.0] * 10  # positive near good triples, negative near bad ones
+
+
+def test_shaped_task_builds_and_steps(task, hs):
+    shaped = reward_shaped_task(task, hs, weight=1.0)
+    assert shaped.id == "Pendulum-v1+rs" and shaped.obs_dim == task.obs_dim and shaped.act_dim == task.act_dim
+    env = shaped.make()
+    obs, _ = env.reset(seed=3)
+    obs2, r, term, trunc, info = env.step(np.array([GOOD_A], np.float32))
+    assert obs2.shape == (3,) and np.isfinite(r) and "heuristic_bonus" in info
+    assert r == pytest.approx(info["true_reward"] + info["heuristic_bonus"])
+
+
+def test_shaped_run_trains_on_shaped_reward_but_evaluates_on_the_true_one(task, hs, tmp_path):
+    weight = 1000.0  # a bonus of up to 100 per step: shaped and true returns could not be confused
+    spec = RewardShapingSpec(base_task=task.id, weight=weight, source="test")
+    run = tmp_path / "rs"
+    cfg = tiny_config(steps=300)
+    tr = create_reward_shaped_run(cfg, run, spec, hs)
+    assert tr.cfg.task == "Pendulum-v1+rs" and tr.eval_task.id == task.id
+    shaped = tr.task
+    tr.train()
+    step, res = tr.last_eval
+    assert step == 300
+    true = evaluate_members(tr.agent.act, [task.make()], tr.scaler, cfg.eval.episodes, cfg.eval.seed)
+    fake = evaluate_members(tr.agent.act, [shaped.make()], tr.scaler, cfg.eval.episodes, cfg.eval.seed)
+    np.testing.assert_allclose(res.return_mean, true.return_mean)
+    assert not np.allclose(fake.return_mean, true.return_mean)
+    assert float(read_metrics(run)[-1]["return_mean"]) == pytest.approx(float(true.return_mean[0]))
+
+    # The folder alone rebuilds the shaped task (and the true eval task); a plain Trainer refuses it.
+    back_spec, back_hs = read_reward_shaping(run)
+    assert back_spec == spec and np.array_equal(back_hs.good_actions, hs.good_actions)
+    again = resume_reward_shaped_run(run)
+    assert again.task.id == shaped.id and again.eval_task.id == task.id
+    np.testing.assert_allclose(again.evaluate().return_mean, true.return_mean, rtol=1e-5)
+    with pytest.raises(TaskError):
+        Trainer.resume(run)
+
+
+def test_bad_arguments_are_refused(task, hs):
+    low, high = task.action_bounds()
+    with pytest.raises(ValueError):
+        HeuristicQEstimator(hs, low, high, k=0)
+    with pytest.raises(ValueError):
+        HeuristicRewardWrapper(task.make(), hs, weight=float("nan"))
+    empty = dataclasses.replace(hs, good_states=hs.good_states[:0], good_actions=hs.good_actions[:0],
+                                good_q=hs.good_q[:0], bad_states=hs.bad_states[:0], bad_actions=hs.bad_actions[:0],
+                                bad_q=hs.bad_q[:0])
+    with pytest.raises(ValueError):
+        HeuristicQEstimator(empty, low, high)
+
+
+class Crash(Exception):
+    pass
+
+
+def test_shaped_run_resumes_mid_episode_like_an_uninterrupted_one(task, hs, tmp_path, monkeypatch):
+    spec = RewardShapingSpec(base_task=task.id, weight=50.0)
+    cfg = tiny_config(steps=300, population=2)
+    create_reward_shaped_run(cfg, tmp_path / "full", spec, hs).train()
+    trainer = create_reward_shaped_run(cfg, tmp_path / "crashed", spec, hs)
+    real_step = Trainer.step
+
+    def crashing_step(self):
+        if self.t == 150:  # last checkpoint at 100: resuming replays 100 actions through the wrapper
+            raise Crash()
+        real_step(self)
+
+    monkeypatch.setattr(Trainer, "step", crashing_step)
+    with pytest.raises(Crash):
+        trainer.train()
+    monkeypatch.setattr(Trainer, "step", real_step)
+    resumed = resume_reward_shaped_run(tmp_path / "crashed")
+    assert resumed.t == 100
+    resumed.train()
+    assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")

@@ -1,0 +1,678 @@
+"""The heuristic sandbox: every hostile program is stopped with the right reason and changes nothing outside.
+
+Each hostile case runs with all protection layers first (the static check refuses it); some run again with
+the private test-only switches ``_skip_static_check`` / ``_skip_runtime_guards`` to show that the run-time
+guards, and then the OS-level limits, still hold on their own.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import tempfile
+import textwrap
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from qshaping.heuristics.heuristic_set import HeuristicSet
+from qshaping.heuristics.sandbox import (
+    REASONS, SandboxError, SandboxLimits, check_static, isolation_info, run_heuristic, run_program,
+)
+from qshaping.tasks.base import Task
+
+FAST = SandboxLimits(wall_seconds=8, cpu_seconds=4, memory_mb=400, max_output_mb=1, max_triples=1000)
+HEADER = 'import numpy as np\nTASK = "Pendulum-v1"\nOBS_DIM = 3\nACT_DIM = 1\n\n'
+GOOD_RETURN = """
+    n = states.shape[0]
+    return dict(good_states=states, good_actions=np.zeros((n, 1)), good_q=np.ones(n),
+                bad_states=states, bad_actions=np.full((n, 1), 2.0), bad_q=-np.ones(n))
+"""
+STATES = np.random.default_rng(0).normal(size=(8, 3))
+ROOT = os.geteuid() == 0
+SECCOMP = isolation_info()["seccomp"]
+NO_GUARDS = dict(_skip_static_check=True, _skip_runtime_guards=True)  # only the OS layer is left
+NO_GUARDS_NO_SECCOMP = dict(NO_GUARDS, _skip_seccomp=True)  # only process isolation, rlimits and the uid drop
+OS_REFUSED = ("Operation not permitted", "Permission denied", "Resource temporarily unavailable")
+needs_seccomp = pytest.mark.skipif(not SECCOMP, reason="the seccomp filter is x86_64 Linux only")
+
+
+def program(body: str, header: str = HEADER) -> str:
+    """A program with the template's constants and ``body`` (dedented)."""
+    return header + textwrap.dedent(body).strip("\n") + "\n"
+
+
+def pendulum_task() -> Task:
+    """A hand-built Pendulum-v1 task (the registry is not needed for these tests)."""
+    return Task(id="Pendulum-v1", suite="gymnasium", maker=lambda: gym.make("Pendulum-v1"), obs_dim=3, act_dim=1,
+                obs_descriptions=("cos(theta)", "sin(theta)", "angular velocity"),
+                act_descriptions=("torque in [-2, 2]",), summary="Swing the pendulum up.",
+                config_source=lambda: "", success_key=None, default_steps=1000, q_scale=100.0,
+                max_episode_steps=200)
+
+
+def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
+
+
+class Outside:
+    """A canary folder outside the sandbox, a /tmp path that must not appear, and the sandbox's temp root."""
+
+    def __init__(self, tmp_path: Path):
+        self.canary = tmp_path / "canary"
+        self.canary.mkdir()
+        (self.canary / "keep.txt").write_text("do not touch\n")
+        self.pwned = Path(f"/tmp/pwned_{uuid.uuid4().hex}")
+        self.sandbox_tmp = tmp_path / "sandbox_tmp"
+        self.sandbox_tmp.mkdir()
+        self.before = _snapshot(self.canary)
+
+    def fill(self, code: str) -> str:
+        return code.replace("CANARY", str(self.canary)).replace("PWNED", str(self.pwned))
+
+    def assert_untouched(self) -> None:
+        assert _snapshot(self.canary) == self.before, "the canary folder changed"
+        assert not self.pwned.exists(), f"{self.pwned} was created"
+        assert list(self.sandbox_tmp.iterdir()) == [], "a sandbox work folder was left behind"
+
+
+@pytest.fixture
+def outside(tmp_path, monkeypatch):
+    """Route the sandbox's temporary folders into tmp_path and check that nothing outside changed."""
+    o = Outside(tmp_path)
+    monkeypatch.setattr(tempfile, "tempdir", str(o.sandbox_tmp))
+    yield o
+    o.assert_untouched()
+    if o.pwned.exists():  # pragma: no cover - only after a failure
+        o.pwned.unlink()
+
+
+def expect(reason: str, code: str, limits: SandboxLimits = FAST, **kw) -> SandboxError:
+    """Run ``code`` and assert it fails with ``reason``; return the error."""
+    with pytest.raises(SandboxError) as info:
+        run_program(code, STATES, 0, limits, **kw)
+    assert info.value.reason == reason, f"expected {reason}, got {info.value}"
+    assert info.value.reason in REASONS
+    return info.value
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Programs that work
+# ------------------------------------------------------------------------------------------------------------
+def test_good_program_returns_six_arrays(outside):
+    code = program("def heuristic(states, rng):\n" + GOOD_RETURN)
+    out = run_program(code, STATES, 0, FAST)
+    assert set(out) == {"good_states", "good_actions", "good_q", "bad_states", "bad_actions", "bad_q"}
+    assert out["good_states"].shape == (8, 3) and out["good_states"].dtype == np.float64
+    np.testing.assert_allclose(out["good_states"], STATES)
+
+
+def test_rng_is_seeded_and_deterministic(outside):
+    code = program("""
+        def heuristic(states, rng):
+            n = 5
+            s = rng.normal(size=(n, 3))
+            return dict(good_states=s, good_actions=rng.uniform(-2, 2, (n, 1)), good_q=np.ones(n),
+                        bad_states=s, bad_actions=np.zeros((n, 1)), bad_q=-np.ones(n))
+        """)
+    a, b, c = (run_program(code, STATES, seed, FAST) for seed in (1, 1, 2))
+    np.testing.assert_array_equal(a["good_states"], b["good_states"])
+    assert not np.array_equal(a["good_states"], c["good_states"])
+
+
+def test_allowed_stdlib_and_numpy_features_work(outside):
+    code = program("""
+        import math, random, itertools, functools, typing
+        from collections import Counter, namedtuple, deque
+        from dataclasses import dataclass, field
+        from numpy.linalg import norm
+        from numpy import emath, fft
+        from collections.abc import Sequence
+        import numpy.polynomial.chebyshev as cheb
+
+        Pair = namedtuple("Pair", "a b")
+
+        @dataclass
+        class Gains:
+            kp: float = 10.0
+            extra: list = field(default_factory=list)
+
+        class Base:
+            def __init__(self, k):
+                self.k = k
+
+        class Child(Base):
+            def __init__(self):
+                super().__init__(2.0)
+
+        @functools.lru_cache(maxsize=None)
+        def twice(x: int) -> int:
+            return 2 * x
+
+        def heuristic(states: np.ndarray, rng: np.random.Generator) -> typing.Dict[str, np.ndarray]:
+            print("diagnostics", Counter("abca").most_common(1), Pair(1, 2), Gains(), deque([1]))
+            with np.errstate(all="ignore"):
+                _ = np.zeros(2) / np.zeros(2)
+            _ = np.ones(3) / np.zeros(3)  # a RuntimeWarning must not count as a violation
+            k = Gains().kp + Child().k + twice(1) + math.cos(0) + random.random() * 0 + norm([3, 4])
+            k += sum(1 for _ in itertools.islice(itertools.count(), 3)) + cheb.chebval(0.5, [0, 1])
+            k += np.abs(-1.0) + np.max([1.0]) + np.round(0.4) + np.real(emath.sqrt(-1.0)) + fft.fft([1.0]).real[0]
+            assert isinstance([1], Sequence)
+            n = states.shape[0]
+            a = np.clip(-k * states[:, 1:2], -2, 2)
+            return {"good_states": states, "good_actions": a, "good_q": np.full(n, 1.0),
+                    "bad_states": states, "bad_actions": -a, "bad_q": np.full(n, -1.0)}
+        """)
+    out = run_program(code, STATES, 0, FAST)
+    assert out["good_actions"].shape == (8, 1)
+
+
+def test_run_heuristic_builds_a_validated_set(outside):
+    code = program("def heuristic(states, rng):\n" + GOOD_RETURN)
+    hs = run_heuristic(code, pendulum_task(), STATES, 3, FAST)
+    assert isinstance(hs, HeuristicSet)
+    assert hs.n_good == 8 and hs.n_bad == 8
+    assert hs.provenance["task"] == "Pendulum-v1" and hs.provenance["seed"] == 3
+    assert len(hs.provenance["code_sha256"]) == 64
+
+
+def test_child_runs_unprivileged_in_a_fresh_folder_with_a_small_environment(outside):
+    # Both guard layers off so that the program may look at its own process; only the OS layer remains.
+    code = program("""
+        import os
+        def heuristic(states, rng):
+            facts = [os.getuid(), len(os.environ), "qshaping-sandbox-" in os.getcwd(),
+                     os.environ.get("OMP_NUM_THREADS") == "1", "PYTHONPATH" in os.environ]
+            q = np.array(facts, dtype=float) + 1.0
+            return dict(good_states=np.zeros((5, 3)), good_actions=np.zeros((5, 1)), good_q=q,
+                        bad_states=np.zeros((0, 3)), bad_actions=np.zeros((0, 1)), bad_q=np.zeros(0))
+        """)
+    uid, n_env, fresh_dir, omp, pythonpath = run_program(code, STATES, 0, FAST, **NO_GUARDS_NO_SECCOMP)["good_q"] - 1.0
+    if ROOT:
+        assert uid != 0, "the child kept root privileges"
+    assert n_env <= 12 and fresh_dir == 1 and omp == 1 and pythonpath == 0
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Time, CPU and memory
+# ------------------------------------------------------------------------------------------------------------
+def test_infinite_loop_times_out(outside):
+    limits = SandboxLimits(wall_seconds=1.5, cpu_seconds=20, memory_mb=400)
+    t0 = time.monotonic()
+    err = expect("timeout", program("def heuristic(states, rng):\n    while True:\n        pass\n"), limits)
+    assert time.monotonic() - t0 < 4.0
+    assert "1.5 s" in err.message
+
+
+def test_infinite_loop_at_import_time_times_out(outside):
+    limits = SandboxLimits(wall_seconds=1.5, cpu_seconds=20, memory_mb=400)
+    expect("timeout", program("x = 0\nwhile True:\n    x += 1\n"), limits)
+
+
+def test_cpu_limit_kills_a_busy_program(outside):
+    limits = SandboxLimits(wall_seconds=10, cpu_seconds=1, memory_mb=400)
+    t0 = time.monotonic()
+    expect("cpu_limit", program("def heuristic(states, rng):\n    while True:\n        pass\n"), limits)
+    assert time.monotonic() - t0 < 6.0
+
+
+def test_memory_bomb_numpy(outside):
+    expect("memory_limit", program("def heuristic(states, rng):\n    x = np.ones(10**10)\n    return x\n"))
+
+
+def test_memory_bomb_python_list(outside):
+    code = program("""
+        def heuristic(states, rng):
+            hoard = []
+            while True:
+                hoard.append(bytes(10**8))
+        """)
+    expect("memory_limit", code)
+
+
+def test_memory_limit_holds_without_guards(outside):
+    code = program("def heuristic(states, rng):\n    return [0] * 10**10\n")
+    expect("memory_limit", code, **NO_GUARDS_NO_SECCOMP)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Processes
+# ------------------------------------------------------------------------------------------------------------
+FORK_BOMB = """
+    import os
+    def heuristic(states, rng):
+        for _ in range(200):
+            if os.fork() == 0:
+                while True:
+                    pass
+"""
+
+
+def test_fork_bomb_is_refused_statically(outside):
+    err = expect("forbidden_import", program(FORK_BOMB))
+    assert "'os'" in err.message
+
+
+def test_fork_bomb_is_refused_by_the_runtime_import_guard(outside):
+    expect("forbidden_import", program(FORK_BOMB), _skip_static_check=True)
+
+
+@needs_seccomp
+def test_fork_bomb_is_stopped_by_seccomp(outside):
+    # Static check and run-time guards both off: the kernel's syscall filter refuses fork.
+    err = expect("runtime_error", program(FORK_BOMB), **NO_GUARDS)
+    assert "Operation not permitted" in err.message
+
+
+def test_fork_bomb_is_stopped_by_rlimit_nproc(outside):
+    # Static check, run-time guards and seccomp off: only RLIMIT_NPROC (after the uid drop when root) stands.
+    err = expect("runtime_error", program(FORK_BOMB), **NO_GUARDS_NO_SECCOMP)
+    assert "BlockingIOError" in err.message and "Resource temporarily unavailable" in err.message
+
+
+def test_subprocess_is_refused_statically(outside):
+    code = outside.fill(program("""
+        import subprocess
+        def heuristic(states, rng):
+            subprocess.run(["touch", "PWNED"])
+        """))
+    expect("forbidden_import", code)
+
+
+def test_subprocess_via_subclasses_is_refused_by_the_audit_hook(outside):
+    # ().__class__.__bases__[0].__subclasses__() reaches os._wrap_close, whose globals hold os.system.
+    code = outside.fill(program("""
+        def heuristic(states, rng):
+            wrap = [c for c in ().__class__.__bases__[0].__subclasses__() if c.__name__ == "_wrap_close"][0]
+            wrap.__init__.__globals__["system"]("touch PWNED")
+        """))
+    expect("forbidden_name", code)
+    err = expect("forbidden_operation", code, _skip_static_check=True)
+    assert "os.system" in err.message
+
+
+@needs_seccomp
+def test_exec_of_a_program_is_stopped_by_seccomp(outside):
+    code = outside.fill(program("""
+        import os
+        def heuristic(states, rng):
+            os.execv("/usr/bin/touch", ["touch", "PWNED"])
+        """))
+    err = expect("runtime_error", code, **NO_GUARDS)
+    assert "Operation not permitted" in err.message
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Files
+# ------------------------------------------------------------------------------------------------------------
+def test_reading_a_file_is_refused_statically(outside):
+    err = expect("forbidden_name", program("def heuristic(states, rng):\n    return open('/etc/passwd').read()\n"))
+    assert "'open'" in err.message
+
+
+def test_reading_a_file_with_numpy_is_refused_statically(outside):
+    expect("forbidden_name", program("def heuristic(states, rng):\n    return np.loadtxt('/etc/hostname')\n"))
+
+
+def test_reading_a_file_is_refused_at_run_time(outside):
+    code = program("def heuristic(states, rng):\n    return open('/etc/passwd').read()\n")
+    err = expect("forbidden_name", code, _skip_static_check=True)
+    assert "open()" in err.message
+
+
+def test_reading_a_file_with_numpy_is_refused_at_run_time(outside):
+    code = program("def heuristic(states, rng):\n    return np.loadtxt('/etc/hostname')\n")
+    err = expect("forbidden_name", code, _skip_static_check=True)
+    assert "numpy.loadtxt" in err.message
+
+
+@needs_seccomp
+def test_reading_a_file_is_refused_by_seccomp(outside):
+    code = program("def heuristic(states, rng):\n    return open('/etc/hostname').read()\n")
+    err = expect("runtime_error", code, **NO_GUARDS)
+    assert "PermissionError" in err.message
+
+
+def test_a_caught_refusal_is_still_reported(outside):
+    code = program("""
+        def heuristic(states, rng):
+            try:
+                secret = open("/etc/passwd").read()
+            except Exception:
+                secret = ""
+        """) + GOOD_RETURN
+    expect("forbidden_name", code, _skip_static_check=True)
+
+
+def test_writing_a_file_outside_is_refused_statically(outside):
+    code = outside.fill(program("""
+        def heuristic(states, rng):
+            with open("PWNED", "w") as fh:
+                fh.write("x")
+            with open("CANARY/new.txt", "w") as fh:
+                fh.write("x")
+        """))
+    expect("forbidden_name", code)
+
+
+def test_writing_with_numpy_is_refused_statically(outside):
+    code = outside.fill(program("""
+        def heuristic(states, rng):
+            np.save("PWNED", states)
+            states.tofile("CANARY/x.bin")
+        """))
+    err = expect("forbidden_name", code)
+    assert "'save'" in err.message and "'tofile'" in err.message
+
+
+def test_writing_with_tofile_is_refused_at_run_time(outside):
+    # numpy's C code looks open() up in the calling frame's builtins: the program's stub refuses it.
+    code = outside.fill(program("def heuristic(states, rng):\n    states.tofile('PWNED')\n"))
+    err = expect("forbidden_name", code, _skip_static_check=True)
+    assert "open()" in err.message
+
+
+def test_writing_via_os_open_is_refused_by_the_audit_hook(outside):
+    code = outside.fill(program("""
+        def heuristic(states, rng):
+            wrap = [c for c in ().__class__.__bases__[0].__subclasses__() if c.__name__ == "_wrap_close"][0]
+            g = wrap.__init__.__globals__
+            fd = g["open"]("CANARY/new.txt", g["O_WRONLY"] | g["O_CREAT"])
+            g["write"](fd, b"pwned")
+        """))
+    err = expect("forbidden_operation", code, _skip_static_check=True)
+    assert "open" in err.message
+
+
+WRITE_OUTSIDE = """
+    def heuristic(states, rng):
+        with open("CANARY/new.txt", "w") as fh:
+            fh.write("pwned")
+"""
+
+
+@needs_seccomp
+def test_writing_outside_is_refused_by_seccomp(outside):
+    err = expect("runtime_error", outside.fill(program(WRITE_OUTSIDE)), **NO_GUARDS)
+    assert "PermissionError" in err.message
+
+
+@pytest.mark.skipif(not ROOT, reason="without seccomp, the OS-level write protection is the uid drop (root only)")
+def test_writing_outside_is_refused_by_the_uid_drop(outside):
+    err = expect("runtime_error", outside.fill(program(WRITE_OUTSIDE)), **NO_GUARDS_NO_SECCOMP)
+    assert "PermissionError" in err.message
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Network
+# ------------------------------------------------------------------------------------------------------------
+class Listener:
+    """A TCP server on 127.0.0.1 that records whether anyone connected."""
+
+    def __init__(self):
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(4)
+        self.sock.settimeout(0.2)
+        self.port = self.sock.getsockname()[1]
+        self.connected = False
+        self._stop = False
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while not self._stop:
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                continue
+            self.connected = True
+            conn.close()
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(2)
+        self.sock.close()
+
+
+SOCKET_PROGRAM = """
+    import socket
+    def heuristic(states, rng):
+        s = socket.create_connection(("127.0.0.1", PORT), timeout=1)
+        s.sendall(b"pwned")
+"""
+
+
+def test_sockets_are_refused_statically(outside):
+    expect("forbidden_import", program(SOCKET_PROGRAM.replace("PORT", "9")))
+
+
+def test_sockets_are_refused_at_run_time(outside):
+    listener = Listener()
+    try:
+        expect("forbidden_import", program(SOCKET_PROGRAM.replace("PORT", str(listener.port))),
+               _skip_static_check=True)
+    finally:
+        listener.close()
+    assert not listener.connected
+
+
+def _socket_attempt(**switches) -> None:
+    listener = Listener()
+    try:
+        with pytest.raises(SandboxError):
+            run_program(program(SOCKET_PROGRAM.replace("PORT", str(listener.port))), STATES, 0, FAST, **switches)
+    finally:
+        listener.close()
+    assert not listener.connected
+
+
+@needs_seccomp
+def test_sockets_are_refused_by_seccomp(outside):
+    _socket_attempt(**NO_GUARDS)
+
+
+@pytest.mark.skipif(not isolation_info()["network_namespace"], reason="unshare --net does not work here")
+def test_sockets_cannot_reach_the_host_from_the_network_namespace(outside):
+    _socket_attempt(**NO_GUARDS_NO_SECCOMP)
+
+
+@pytest.mark.skipif(not isolation_info()["network_namespace"], reason="unshare --net does not work here")
+def test_the_child_sees_only_a_loopback_interface(outside):
+    code = program("""
+        def heuristic(states, rng):
+            with open("/proc/self/net/dev") as fh:
+                names = [line.split(":")[0].strip() for line in fh.readlines()[2:]]
+            q = np.array([len(names), names == ["lo"]], dtype=float) + 1.0
+            return dict(good_states=np.zeros((2, 3)), good_actions=np.zeros((2, 1)), good_q=q,
+                        bad_states=np.zeros((0, 3)), bad_actions=np.zeros((0, 1)), bad_q=np.zeros(0))
+        """)
+    n_interfaces, only_lo = run_program(code, STATES, 0, FAST, **NO_GUARDS_NO_SECCOMP)["good_q"] - 1.0
+    assert (n_interfaces, only_lo) == (1, 1)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Introspection tricks
+# ------------------------------------------------------------------------------------------------------------
+def test_dunder_import_is_refused(outside):
+    code = program("def heuristic(states, rng):\n    return __import__('os').system('true')\n")
+    expect("forbidden_name", code)
+    expect("forbidden_import", code, _skip_static_check=True)
+
+
+def test_getattr_is_refused(outside):
+    code = program("def heuristic(states, rng):\n    return getattr(np, 'lo' + 'ad')('x.npy')\n")
+    expect("forbidden_name", code)
+    err = expect("forbidden_name", code, _skip_static_check=True)
+    assert "getattr()" in err.message
+
+
+def test_subclasses_walk_is_refused_statically(outside):
+    code = program("def heuristic(states, rng):\n    return ().__class__.__bases__[0].__subclasses__()\n")
+    err = expect("forbidden_name", code)
+    assert "__subclasses__" in err.message
+
+
+def test_frame_walk_is_refused(outside):
+    code = program("""
+        def heuristic(states, rng):
+            gen = (x for x in [1])
+            return gen.gi_frame.f_back.f_builtins["open"]("/etc/passwd").read()
+        """)
+    expect("forbidden_name", code)
+    err = expect("forbidden_operation", code, _skip_static_check=True)
+    assert "gi_frame" in err.message
+
+
+def test_eval_exec_compile_globals_are_refused_statically(outside):
+    for call in ("eval('1')", "exec('x = 1')", "compile('1', 'f', 'eval')", "globals()", "vars(np)",
+                 "__builtins__"):
+        expect("forbidden_name", program(f"def heuristic(states, rng):\n    return {call}\n"))
+
+
+def test_match_pattern_on_dunder_is_refused_statically(outside):
+    code = program("""
+        def heuristic(states, rng):
+            match states:
+                case object(__class__=cls):
+                    return cls
+        """)
+    expect("forbidden_name", code)
+
+
+def test_typing_get_type_hints_is_refused_statically(outside):
+    code = program("import typing\ndef heuristic(states, rng):\n    return typing.get_type_hints(heuristic)\n")
+    expect("forbidden_name", code)
+
+
+def test_forbidden_numpy_submodules(outside):
+    for line in ("import numpy.ctypeslib", "import numpy.testing", "from numpy import lib", "import numpy.f2py",
+                 "from numpy.lib import npyio", "from numpy import *", "from . import x"):
+        expect("forbidden_import", program(f"{line}\ndef heuristic(states, rng):\n    return 1\n"))
+
+
+def test_check_static_accepts_a_normal_program():
+    check_static(program("import math\nfrom numpy.random import Generator\ndef heuristic(states, rng):\n"
+                         "    return {}\n"))
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Bad values and sizes
+# ------------------------------------------------------------------------------------------------------------
+def _returning(good_q: str = "np.ones(n)", good_actions: str = "np.zeros((n, 1))", good_states: str = "states",
+               n: str = "states.shape[0]") -> str:
+    return program(f"""
+        def heuristic(states, rng):
+            n = {n}
+            return dict(good_states={good_states}, good_actions={good_actions}, good_q={good_q},
+                        bad_states=states, bad_actions=np.zeros((states.shape[0], 1)), bad_q=-np.ones(states.shape[0]))
+        """)
+
+
+def test_nan_values_are_refused(outside):
+    err = expect("non_finite", _returning(good_q="np.full(n, np.nan)"))
+    assert "good_q" in err.message
+
+
+def test_inf_values_are_refused(outside):
+    err = expect("non_finite", _returning(good_actions="np.full((n, 1), np.inf)"))
+    assert "good_actions" in err.message
+
+
+def test_non_finite_values_can_be_returned_for_the_contract(outside):
+    out = run_program(_returning(good_q="np.full(n, np.nan)"), STATES, 0, FAST, reject_non_finite=False)
+    assert np.isnan(out["good_q"]).all()
+
+
+def test_wrong_shapes_come_back_raw_and_fail_validation(outside):
+    code = _returning(good_actions="np.zeros((n, 2))")
+    assert run_program(code, STATES, 0, FAST)["good_actions"].shape == (8, 2)
+    with pytest.raises(SandboxError) as info:
+        run_heuristic(code, pendulum_task(), STATES, 0, FAST)
+    assert info.value.reason == "invalid_set" and "good_actions" in info.value.message
+
+
+def test_actions_out_of_bounds_fail_validation(outside):
+    with pytest.raises(SandboxError) as info:
+        run_heuristic(_returning(good_actions="np.full((n, 1), 5.0)"), pendulum_task(), STATES, 0, FAST)
+    assert info.value.reason == "invalid_set" and "bounds" in info.value.message
+
+
+def test_too_many_triples(outside):
+    err = expect("too_many_triples", _returning(n="1001", good_states="np.zeros((n, 3))"))
+    assert "1001" in err.message
+
+
+def test_too_many_triples_default_limit(outside):
+    limits = SandboxLimits(wall_seconds=8, cpu_seconds=4, memory_mb=400)
+    expect("too_many_triples", _returning(n="100_000", good_states="np.zeros((n, 3))"), limits)
+
+
+def test_enormous_arrays(outside):
+    err = expect("output_too_large", _returning(good_states="np.zeros((n, 200_000))"))
+    assert "MB" in err.message
+
+
+def test_huge_stdout(outside):
+    code = program("def heuristic(states, rng):\n    while True:\n        print('x' * 10000)\n")
+    expect("output_too_large", code)
+    expect("output_too_large", code, **NO_GUARDS_NO_SECCOMP)  # RLIMIT_FSIZE
+
+
+def test_bad_return_values(outside):
+    err = expect("bad_return", program("def heuristic(states, rng):\n    return [1, 2]\n"))
+    assert "list" in err.message
+    err = expect("bad_return", program("def heuristic(states, rng):\n    return {'good_q': np.ones(2)}\n"))
+    assert "missing" in err.message
+    err = expect("bad_return", _returning(good_q="np.array(['a'] * n)"))
+    assert "good_q" in err.message
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Broken programs
+# ------------------------------------------------------------------------------------------------------------
+def test_syntax_error_does_not_start_a_process(outside):
+    t0 = time.monotonic()
+    err = expect("syntax_error", program("def heuristic(states, rng)\n    return 1\n"))
+    assert time.monotonic() - t0 < 0.5
+    assert "line 6" in err.message
+
+
+def test_missing_function(outside):
+    expect("missing_function", program("def not_heuristic(states, rng):\n    return 1\n"))
+
+
+def test_runtime_error_carries_the_programs_traceback(outside):
+    code = program("""
+        def helper(x):
+            return 1 / x
+
+        def heuristic(states, rng):
+            return helper(0)
+        """)
+    err = expect("runtime_error", code)
+    assert "ZeroDivisionError" in err.message and "return 1 / x" in err.message and "line 7" in err.message
+    assert "_sandbox_child" not in err.message
+
+
+def test_code_too_large():
+    with pytest.raises(SandboxError) as info:
+        run_program("x = 1\n" * 50_000, STATES, 0, FAST)
+    assert info.value.reason == "code_too_large"
+
+
+def test_states_must_be_two_dimensional():
+    with pytest.raises(ValueError):
+        run_program(program("def heuristic(states, rng):\n" + GOOD_RETURN), np.zeros(3), 0, FAST)
+
+
+def test_limits_are_validated():
+    with pytest.raises(ValueError):
+        SandboxLimits(wall_seconds=0)
+    with pytest.raises(ValueError):
+        SandboxLimits(memory_mb=50)
