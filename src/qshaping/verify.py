@@ -10,6 +10,7 @@ is kept.
 from __future__ import annotations
 
 import dataclasses
+import json
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,3 +87,71 @@ def verify(task: str, code: str, *, explore_steps: int = 2_000, episodes: int = 
                    before_success=None if before.success_rate is None else float(before.success_rate[0]),
                    after_success=None if after.success_rate is None else float(after.success_rate[0]),
                    episodes=episodes, n_good=int(log["n_good"]), n_bad=int(log["n_bad"]))
+
+
+@dataclass(frozen=True)
+class RefineRound:
+    """One round of the refinement loop: the program, its contract report, and its verdict if it ran."""
+
+    round: int
+    code: Optional[str]
+    contract: dict[str, Any]
+    verdict: Optional[dict[str, Any]]
+
+    @property
+    def score(self) -> float:
+        """The verdict's improvement (unshaped -> shaped return); -inf for programs that failed the contract."""
+        return float(self.verdict["improvement"]) if self.verdict else float("-inf")
+
+
+def _feedback_text(r: RefineRound) -> str:
+    if r.verdict is None:
+        return ("Your program failed the contract checks:\n" + json.dumps(r.contract.get("checks", {}), indent=1)
+                + "\nFix it and reply with the complete program in one ```python block.")
+    v = r.verdict
+    return (f"Your program passed the contract. Rapid verification on the task: a fresh agent shaped with it "
+            f"scored {v['after_return']:.1f} against {v['before_return']:.1f} unshaped "
+            f"(improvement {v['improvement']:.1f}; success {v['before_success']} -> {v['after_success']}). "
+            "Improve the heuristic so the shaped agent does better: better good actions, more informative bad "
+            "actions, better coverage of the states the agent visits. Reply with the complete program in one "
+            "```python block.")
+
+
+def refine(provider: Any, task_id: str, rounds: int = 3, *, seed: int = 0, record_dir: Optional[Path] = None,
+           **verify_kwargs: Any) -> tuple[Optional[str], list[RefineRound]]:
+    """Provider writes a program, :func:`verify` scores it, score and contract report go back as feedback.
+
+    Runs ``rounds`` rounds (one for providers that cannot take feedback) and returns the best program (the
+    largest improvement among those that passed the contract; None if none did) and every round's record.
+    Provider responses are cached by the provider layer, so a rerun asks no network.
+    """
+    from qshaping.heuristics.contract import check_program
+    from qshaping.heuristics.pipeline import sample_states
+    from qshaping.heuristics.prompt import build_prompt
+    from qshaping.tasks import get_task
+
+    task = get_task(task_id)
+    prompt = build_prompt(task)
+    states = sample_states(task, 500, seed)
+    history: list[RefineRound] = []
+    feedback: list[dict[str, str]] = []
+    for k in range(rounds if provider.accepts_feedback else 1):
+        gen = provider.generate(prompt, 1, feedback=feedback or None, attempt=k)[0]
+        report = check_program(gen.code, task, states, seed) if gen.code else None
+        contract = report.to_dict() if report else {"passed": False, "checks": {"extract": gen.extract_error}}
+        verdict = None
+        if report is not None and report.passed:
+            verdict = verify(task_id, gen.code, seed=seed, **verify_kwargs).to_dict()
+        r = RefineRound(round=k, code=gen.code, contract=contract, verdict=verdict)
+        history.append(r)
+        if record_dir is not None:
+            record_dir.mkdir(parents=True, exist_ok=True)
+            if gen.code:
+                atomic_write_text(record_dir / f"round{k}.py", gen.code)
+            atomic_write_text(record_dir / f"round{k}.json", json.dumps(
+                {"round": k, "contract": contract, "verdict": verdict, "generation": gen.to_dict()}, indent=2,
+                default=str) + "\n")
+        feedback += [{"role": "assistant", "content": gen.reply}, {"role": "user", "content": _feedback_text(r)}]
+    passing = [r for r in history if r.verdict is not None]
+    best = max(passing, key=lambda r: (r.score, -r.round)) if passing else None
+    return (best.code if best else None), history
