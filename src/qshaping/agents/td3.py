@@ -126,8 +126,19 @@ class PopulationTD3(nn.Module):
         return loss, qs[0]
 
     def actor_loss(self, obs: torch.Tensor) -> torch.Tensor:
-        """Per-member deterministic policy gradient loss (P,): -E[Q1(s, mu(s))]."""
-        q1 = self.q_values(obs, self.policy(obs))[0]
+        """Per-member deterministic policy gradient loss (P,): -E[Q1(s, mu(s))].
+
+        Gradients flow through Q1 into the actor only: Q1's own weight gradients are not computed (they would
+        be discarded anyway), which saves a sixth of the actor step's compute.
+        """
+        q1_params = list(self.q1.parameters())
+        for p in q1_params:
+            p.requires_grad_(False)
+        try:
+            q1 = self.q_values(obs, self.policy(obs))[0]
+        finally:
+            for p in q1_params:
+                p.requires_grad_(True)
         return -q1.mean(dim=1)
 
     def update(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator],
