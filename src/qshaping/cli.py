@@ -7,6 +7,7 @@ exit with status 2; they never touch an existing run's data.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -183,6 +184,83 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- heuristics verify / refine ----------------------------------------------------------------------------
+def _verify_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True)
+    p.add_argument("--heuristic", default="library", metavar="SPEC", help="provider spec (see train --help)")
+    p.add_argument("--explore-steps", type=int, default=2_000)
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    """Rapid verification: shaped vs unshaped agent after a short exploration; exit 1 if it does not help."""
+    from qshaping.methods import obtain_program
+    from qshaping.verify import verify
+
+    _set_threads(args.threads)
+    sc = ShapingConfig(heuristic=args.heuristic)
+    out = Path(args.out) if args.out else Path("runs/verify") / f"{args.task}-{args.seed}"
+    code = obtain_program(get_task(args.task), sc, args.seed, out / "records")
+    v = verify(args.task, code, explore_steps=args.explore_steps, episodes=args.episodes, seed=args.seed, shaping=sc)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "verdict.json").write_text(json.dumps(v.to_dict(), indent=2) + "\n")
+    print(v.format())
+    return 0 if v.helps else 1
+
+
+def cmd_refine(args: argparse.Namespace) -> int:
+    """Provider writes, verify scores, feedback goes back; the best program is saved."""
+    from qshaping.heuristics.commands import provider_from_args
+    from qshaping.verify import refine
+
+    _set_threads(args.threads)
+    out = Path(args.out) if args.out else Path("runs/refine") / f"{args.task}-{args.seed}"
+    with provider_from_args(args.heuristic, args) as provider:
+        best, history = refine(provider, args.task, args.rounds, seed=args.seed, record_dir=out,
+                               explore_steps=args.explore_steps, episodes=args.episodes)
+    for r in history:
+        print(f"round {r.round}: " + ("failed the contract" if r.verdict is None else
+                                      f"improvement {r.verdict['improvement']:.1f}"))
+    if best is None:
+        print(f"no program passed the contract; records in {out}")
+        return 1
+    (out / "best.py").write_text(best)
+    print(f"best program: {out / 'best.py'}")
+    return 0
+
+
+def add_verify_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+    """``heuristics verify`` and ``heuristics refine`` (they train agents, so they live here, not in heuristics/)."""
+    from qshaping.heuristics.commands import add_llm_options
+
+    p = sub.add_parser("verify", help="rapid verification: shaped vs unshaped agent, about a minute")
+    _verify_options(p)
+    p.add_argument("--out", default=None, help="records and verdict.json (default runs/verify/<task>-<seed>)")
+    add_llm_options(p)
+    p.set_defaults(fn=_guarded(cmd_verify))
+    p = sub.add_parser("refine", help="write -> verify -> feedback, R rounds; keeps the best program")
+    _verify_options(p)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--out", default=None, help="records per round and best.py (default runs/refine/<task>-<seed>)")
+    add_llm_options(p)
+    p.set_defaults(fn=_guarded(cmd_refine))
+
+
+def _guarded(fn):
+    """Provider errors are user errors: one ``error:`` line, exit 2."""
+    from qshaping.heuristics.providers import ProviderError
+
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return fn(args)
+        except ProviderError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    return run
+
+
 # -- entry -----------------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The full argparse tree."""
@@ -211,12 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(fn=cmd_demo)
 
-    try:
-        from qshaping.heuristics.commands import register as register_heuristics
-    except ImportError:
-        register_heuristics = None
-    if register_heuristics is not None:
-        register_heuristics(sub)
+    from qshaping.heuristics.commands import register as register_heuristics
+
+    register_heuristics(sub, extra=[add_verify_commands])
     return parser
 
 

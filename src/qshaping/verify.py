@@ -49,7 +49,7 @@ class Verdict:
                 and self.after_success != self.before_success:
             return self.after_success > self.before_success
         se = np.sqrt((self.before_std ** 2 + self.after_std ** 2) / self.episodes)
-        return self.improvement > 2 * se
+        return bool(self.improvement > 2 * se)
 
     def format(self) -> str:
         succ = ""

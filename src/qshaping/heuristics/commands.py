@@ -171,7 +171,7 @@ def _add_task_options(p: argparse.ArgumentParser, states: int = 256) -> None:
                    help="cap on the configuration file's characters in the prompt")
 
 
-def _add_llm_options(p: argparse.ArgumentParser) -> None:
+def add_llm_options(p: argparse.ArgumentParser) -> None:
     """The flags of OpenAI-compatible providers (each falls back to its environment variable)."""
     g = p.add_argument_group("LLM options (openai and local providers)")
     g.add_argument("--base-url", default=None, help="OpenAI-compatible endpoint ending in /v1 (OPENAI_BASE_URL)")
@@ -187,8 +187,12 @@ def _add_llm_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-cache", action="store_true", help="neither read nor write the reply cache")
 
 
-def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> argparse.ArgumentParser:
-    """Add ``heuristics`` and its sub-commands to a parser's subparsers; each sets ``fn`` (returns an exit code)."""
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]",
+             extra: Sequence[Callable[[Any], None]] = ()) -> argparse.ArgumentParser:
+    """Add ``heuristics`` and its sub-commands to a parser's subparsers; each sets ``fn`` (returns an exit code).
+
+    ``extra`` are callables that add more sub-commands to ``heuristics`` (the CLI adds ``verify`` and
+    ``refine``, which train agents and so live above this layer)."""
     parser = subparsers.add_parser("heuristics", help="write, check and evaluate heuristic programs",
                                    description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="heuristics_command", required=True)
@@ -204,7 +208,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     p.add_argument("--samples", type=_count(1), default=1, help="programs to ask for")
     p.add_argument("--retries", type=_count(0), default=2, help="feedback rounds for a failing program")
     p.add_argument("--out", default=None, help="record folder (default runs/heuristics/<task>-<spec>-<time>)")
-    _add_llm_options(p)
+    add_llm_options(p)
     p.set_defaults(fn=cmd_generate)
 
     p = sub.add_parser("check", help="check a heuristic program file against the contract")
@@ -218,8 +222,10 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     p.add_argument("--provider", required=True, help=f"provider spec: {SPEC_HELP}")
     p.add_argument("--samples", type=_count(1), default=10, help="samples of the same prompt")
     p.add_argument("--out", default=None, help="folder for evaluation.json and table.md")
-    _add_llm_options(p)
+    add_llm_options(p)
     p.set_defaults(fn=cmd_evaluate)
+    for add in extra:
+        add(sub)
     return parser
 
 
