@@ -71,7 +71,7 @@ def main() -> None:
     ap.add_argument("--learning-starts", type=int, default=5_000)
     ap.add_argument("--variant", choices=ShapingConfig.Q_MODES, default="mixed")
     ap.add_argument("--q-target", choices=ShapingConfig.Q_TARGETS, default="literal")
-    ap.add_argument("--anneal-steps", type=int, default=0)
+    ap.add_argument("--anneal-steps", type=int, default=ShapingConfig().anneal_steps)
     ap.add_argument("--q-steps", type=int, default=1_000)
     ap.add_argument("--policy-steps", type=int, default=1_000)
     ap.add_argument("--no-sync", action="store_true", help="do not copy shaped nets into the targets")
