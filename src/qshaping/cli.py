@@ -179,7 +179,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         hit = steps_to_threshold(curves[k], thr)
         fmt = lambda v: "never" if v is None else str(int(v))  # noqa: E731
         print(f"  {k:9s} returns " + " ".join(f"{int(a)}:{b:.1f}" for a, b in zip(x, y))
-              + f" | steps to threshold: first {fmt(hit['first_steps'])}, sustained {fmt(hit['sustained_steps'])}")
+              + f" | steps to threshold: first {fmt(hit['first_steps'])}, sustained {fmt(hit['sustained_steps'])}"
+              f" (env steps per reported agent: {fmt(hit['first_cost'])}, {fmt(hit['sustained_cost'])})")
     print(f"learning curves: {png}\nrun folders: {', '.join(str(v) for v in runs.values())}")
     return 0
 
