@@ -156,16 +156,17 @@ def test_reset_seed_changes_the_start(task_id: str) -> None:
 
 
 @pytest.mark.parametrize("task_id", METAWORLD)
-def test_metaworld_info_config_and_fixed_goal(task_id: str) -> None:
+def test_metaworld_info_config_and_seeded_placement(task_id: str) -> None:
     task = get_task(task_id)
     env = task.make()
     try:
         a, _ = env.reset(seed=1)
         b, _ = env.reset(seed=2)
-        assert np.array_equal(a, b), "one fixed goal: the start does not depend on the seed"
-        np.random.seed(99)  # nor on NumPy's global random state when the env is built
+        assert not np.array_equal(a, b), "the placement is drawn from the reset seed"
+        np.random.seed(99)  # it depends on nothing else: not NumPy's global state, not earlier resets
         other = task.make()
         try:
+            other.reset(seed=5)
             assert np.array_equal(other.reset(seed=1)[0], a)
         finally:
             other.close()

@@ -12,8 +12,10 @@ Protocol (all files live in WORKDIR, written by the parent unless noted):
     result.npz    written by this child on success: the six arrays as float64, uncompressed
     stdout.txt / stderr.txt   the child's fds 1 and 2 (opened by the parent)
 
-Order of events: read inputs and open the two output files; pre-import every module the program may use
-(so that no file has to be opened later); set the rlimits; drop root privileges (to nobody) if running as
+Order of events: pre-import every module the program may use and numpy's lazily imported helpers (so that
+no file has to be opened and no module imported later); read inputs and open the two output files; warm numpy
+up (call each common array method, printing, error path, linalg, fft and random once, so that numpy caches
+its lazy look-ups before the guards exist); set the rlimits; drop root privileges (to nobody) if running as
 root; install the seccomp system-call filter (x86_64); install the run-time guards (restricted builtins,
 module proxies, an import allow-list and an audit hook that refuses file/network/process operations); run
 the program; convert its return value to plain
@@ -26,6 +28,7 @@ from __future__ import annotations
 import builtins
 import errno
 import gc
+import importlib
 import io
 import json
 import math
@@ -47,6 +50,8 @@ import itertools  # noqa: F401
 import typing  # noqa: F401
 
 import numpy as np
+import numpy.dtypes  # noqa: F401
+import numpy.exceptions  # noqa: F401
 import numpy.fft  # noqa: F401
 import numpy.linalg  # noqa: F401
 import numpy.polynomial  # noqa: F401
@@ -67,6 +72,22 @@ import string  # noqa: F401
 import textwrap  # noqa: F401
 import weakref  # noqa: F401
 import zipfile  # noqa: F401
+
+# numpy's private helper modules that its C code imports by name on first use: ndarray.min/max/sum/prod/mean/
+# var/std/any/all/ptp/clip forward to numpy.core._methods, failing ufuncs and allocations build their exceptions
+# from numpy.core._exceptions, dtype strings and repr use numpy.core._dtype / _internal, printing uses
+# numpy.core.arrayprint. The C code fetches them through PyImport_Import, i.e. through the __import__ of the
+# frame that is running - the program's restricted one once it runs, which refuses numpy.core.* - so they are
+# imported here, and _warm_up_numpy() runs each of those paths once before the guards go on, so that numpy has
+# cached what it looked up and the program's later use imports nothing.
+_NUMPY_CORE = "numpy._core" if int(np.__version__.split(".")[0]) >= 2 else "numpy.core"
+for _helper in ("_methods", "_exceptions", "_internal", "_dtype", "_ufunc_config", "arrayprint", "numeric",
+                "fromnumeric", "multiarray", "umath"):
+    try:
+        importlib.import_module(f"{_NUMPY_CORE}.{_helper}")
+    except ImportError:  # a numpy release without this helper: nothing to pre-import
+        pass
+del _helper
 
 PROGRAM_FILENAME = "<heuristic>"
 ARRAY_KEYS = ("good_states", "good_actions", "good_q", "bad_states", "bad_actions", "bad_q")
@@ -176,19 +197,25 @@ def _forbidden_builtin(name: str):
 
 def _make_proxy(real: types.ModuleType, name: str, allowed_modules: frozenset, forbidden: frozenset,
                 memo: dict) -> types.ModuleType:
-    """A module object holding only the public, allowed attributes of ``real`` (allowed submodules proxied)."""
+    """A module object holding the public names of ``real`` minus the deny-list (allowed submodules proxied).
+
+    The names are everything the module itself defines - its ``__dict__``, which is what ``dir()`` lists for
+    a module, not a public listing such as ``__all__`` (numpy's leaves out ``np.abs``, ``np.min``,
+    ``np.round``, ``np.pi``, ``np.newaxis``, ...) - and never what a module-level ``__getattr__`` would make
+    on demand (numpy's imports ``numpy.testing`` or raises for removed names). Left out: names starting with
+    ``_``, submodules outside ``allowed_modules`` and the deny-list ``forbidden`` (file I/O, ctypes, memmap,
+    ``lib``, ``core``, ...): a refused function is replaced by a stub that reports ``forbidden_name`` when
+    called, a refused class, module or value is absent.
+    """
     if name in memo:
         return memo[name]
-    proxy = types.ModuleType(name, getattr(real, "__doc__", None))
+    proxy = types.ModuleType(name, vars(real).get("__doc__"))
     memo[name] = proxy
-    # vars(), not __all__: numpy leaves np.abs, np.round, np.max, ... out of its __all__.
-    names = [n for n in list(vars(real)) + list(getattr(real, "__all__", ())) if isinstance(n, str)]
-    for attr in dict.fromkeys(names):
-        if attr.startswith("_") or not hasattr(real, attr):
+    for attr, value in list(vars(real).items()):
+        if type(attr) is not str or attr.startswith("_"):
             continue
-        value = getattr(real, attr)
         if attr in forbidden:
-            if callable(value) and not isinstance(value, type):
+            if callable(value) and not isinstance(value, (type, types.ModuleType)):
                 setattr(proxy, attr, _forbidden_builtin(f"{name}.{attr}"))
             continue
         if isinstance(value, types.ModuleType):
@@ -207,6 +234,11 @@ def _build_guarded_builtins(allowed_modules: frozenset, forbidden_attrs: frozens
     for mod_name in sorted(allowed_modules, key=lambda m: m.count(".")):
         if mod_name in sys.modules:
             _make_proxy(sys.modules[mod_name], mod_name, allowed_modules, forbidden_attrs, memo)
+            # An allowed submodule that its parent only offers lazily (not in the parent's __dict__) is still
+            # reachable as an attribute of the parent's proxy.
+            parent, _, child = mod_name.rpartition(".")
+            if parent in memo and child not in vars(memo[parent]):
+                setattr(memo[parent], child, memo[mod_name])
 
     def restricted_import(name, globals=None, locals=None, fromlist=(), level=0):
         if level == 0 and type(fromlist) is list and not fromlist and name in sys.modules \
@@ -268,6 +300,119 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
         sys.stderr.write(f"{getattr(category, '__name__', 'Warning')}: {message} (line {lineno})\n")
     except Exception:
         pass
+
+
+# --------------------------------------------------------------------------------------------------------
+# numpy warm-up.
+# --------------------------------------------------------------------------------------------------------
+def _warm_up_numpy() -> None:
+    """Run numpy's lazily initialised code paths once, while nothing is guarded yet.
+
+    numpy's C code looks its Python helpers up on first use (ndarray.min/max/sum/mean/std/... call
+    ``numpy.core._methods``, a failing ufunc or allocation builds its exception from
+    ``numpy.core._exceptions``, dtype repr and dtype strings use ``numpy.core._dtype`` / ``_internal``) through
+    ``PyImport_Import``, i.e. the ``__import__`` of whatever frame is running, and keeps the result in a
+    per-call-site cache. Going through every common path here fills those caches, so that the program's use of
+    them needs no import (which its restricted ``__import__`` and the audit hook would refuse). The legacy
+    global generator and the ``random`` module are seeded afterwards, so this does not change the program's
+    random numbers; numpy's error state and the warning filters are restored on leaving.
+    """
+    f = np.arange(1.0, 7.0).reshape(2, 3)
+    i = np.arange(6).reshape(2, 3)
+    s = np.float64(1.5)
+    rng = np.random.default_rng(0)
+    spd = np.array([[2.0, 0.5], [0.5, 1.0]])
+    methods = ("min", "max", "sum", "prod", "mean", "var", "std", "any", "all", "ptp", "argmin", "argmax",
+               "cumsum", "cumprod", "round", "nonzero", "tolist", "item", "copy", "ravel", "flatten", "squeeze",
+               "conj", "transpose")
+    # Array and scalar methods without arguments (most forward to numpy.core._methods), then groups of calls
+    # that succeed, then error paths that raise on purpose (their exception types are cached too).
+    steps = [lambda a=a, m=m: getattr(a, m)() for a in (f, i, s, np.float32(2.0), np.int64(2), np.bool_(True))
+             for m in methods]
+    steps += [
+        lambda: [f.min(axis=1), f.max(axis=0, keepdims=True), f.sum(axis=-1), f.mean(axis=(0, 1)), f.std(ddof=1),
+                 f.var(axis=0), i.prod(axis=1), i.any(axis=0), i.all(axis=1), f.ptp(axis=0),
+                 f.max(initial=0.0), f.sum(where=f > 2), i.mean(), i.std(), f.round(2), s.round(1)],
+        lambda: [f.clip(2, 5), f.clip(min=2), i.clip(0, 3), s.clip(0, 1), np.clip(f, 0, 1), np.clip(i, 1, 2)],
+        lambda: [f.astype(np.float32), f.astype(int), f.astype("float32"), i.astype(bool), s.astype(np.int64),
+                 f.reshape(-1), f.reshape(3, 2), f.T, f.dot(f.T), f @ f.T, f.argsort(), np.sort(f, axis=0),
+                 f.repeat(2), f.take([0]), f[0].searchsorted(2.0), f.diagonal(), f.trace(), f.view(np.int64),
+                 f.copy().fill(0.0), f.tobytes(), f.cumsum(axis=0)],
+        # printing, dtype strings and structured dtypes
+        lambda: [str(f), repr(f), str(i), repr(s), str(s), format(s, ".2f"), f"{f[0, 0]:.3e}", str(f.dtype),
+                 repr(f.dtype), np.array2string(f, precision=2), np.array_repr(f), str(np.float32(1.5)),
+                 repr(np.int64(3)), str(np.bool_(True)), repr(np.array([], dtype=np.float64)),
+                 repr(np.array(["a"])), str(np.array([1j]))],
+        lambda: [np.dtype("f8,i4"), np.dtype([("a", "f8"), ("b", "i4")]), repr(np.dtype([("a", "f8")])),
+                 np.zeros(2, dtype=[("a", "f8"), ("b", "i4")])["a"], np.dtype("<f4").str, np.asarray(bytearray(8)),
+                 np.frombuffer(b"\0" * 8), np.array([1, 2.5, True]), np.array([[1.0, 2.0], [3.0, 4.0]])],
+        # error paths: each raises
+        lambda: np.ones(2) + np.ones(3),
+        lambda: np.ones(2).sum(axis=2),
+        lambda: np.add(np.ones(2), "a"),
+        lambda: np.add(np.ones(2), 1.5, out=np.ones(2, dtype=np.int64)),
+        lambda: operator.iadd(np.ones(2, dtype=np.int64), 1.5),
+        lambda: np.empty(2**62, dtype=np.uint8),  # more than any address space: _ArrayMemoryError
+        lambda: np.ones(3).reshape(2, 2),
+        lambda: np.array([[1.0, 2.0], [3.0]]),
+        lambda: np.array([1j]).astype(float),  # ComplexWarning
+        lambda: np.linalg.inv(np.zeros((2, 2))),
+        lambda: np.int64(2) ** -1,
+        lambda: np.arange(3)[5],
+        # numpy functions implemented in Python (first calls import nothing new, but are cheap to cache)
+        lambda: [np.abs(f), np.min(f), np.max(f, axis=0), np.amin(f), np.amax(f), np.round(f, 1), np.around(s),
+                 np.sum(f), np.mean(f, axis=0), np.std(f), np.var(f), np.median(f), np.percentile(f, 50),
+                 np.quantile(f, [0.25, 0.75]), np.average(f, weights=f), np.cumsum(f), np.argmax(f), np.argmin(f),
+                 np.where(f > 2, f, 0), np.nonzero(f > 2), np.argwhere(f > 2), np.unique(i), np.isin(i, [1]),
+                 np.concatenate([f, f]), np.stack([f, f]), np.vstack([f, f]), np.hstack([f, f]),
+                 np.column_stack([f[0], f[1]]), np.tile(f, 2), np.repeat(f, 2, axis=0), np.split(f, 3, axis=1),
+                 np.meshgrid(f[0], f[1]), np.linspace(0, 1, 5), np.arange(3), np.diff(f), np.gradient(f[0]),
+                 np.cross(f[0], f[1]), np.outer(f[0], f[1]), np.einsum("ij,kj->ik", f, f), np.interp(1.5, f[0], f[1]),
+                 np.histogram(f), np.digitize(f, [2.0]), np.bincount([0, 1]), np.isclose(f, f), np.allclose(f, f),
+                 np.nan_to_num(f), np.nanmean(f), np.nanmax(f), np.nanmin(f), np.sign(f), np.arctan2(f, f),
+                 np.hypot(f, f), np.convolve(f[0], f[1]), np.polyfit(f[0], f[1], 1), np.polyval([1.0, 2.0], f),
+                 np.roots([1.0, -3.0, 2.0]), np.trapz(f[0]), np.cov(f), np.corrcoef(f), np.pad(f, 1), np.roll(f, 1),
+                 np.flip(f), np.expand_dims(f, 0), np.atleast_2d(s), np.broadcast_to(f[0], (2, 3)),
+                 np.take_along_axis(f, np.argsort(f, axis=1), axis=1), np.full((2, 2), 1.0), np.zeros_like(f),
+                 np.eye(2), np.identity(2), np.diag(f[0]), np.triu(f), np.tril(f), np.kron(spd, spd),
+                 np.tensordot(f, f.T, 1), np.vectorize(float)(f), np.apply_along_axis(np.sum, 0, f),
+                 np.fromfunction(lambda a, b: a + b, (2, 2)), np.array_equal(f, f), np.r_[f[0], f[1]],
+                 np.c_[f[0], f[1]], np.mgrid[0:2, 0:2], np.unravel_index(3, (2, 2)), np.finfo(np.float64).eps,
+                 np.iinfo(np.int32).max, np.float32(1.0) + 1, np.errstate(divide="ignore"), np.isnan(f).any(),
+                 np.maximum.reduce(f), np.add.accumulate(f[0]), np.multiply.outer(f[0], f[0])],
+        # numpy.linalg, numpy.fft, numpy.polynomial
+        lambda: [np.linalg.norm(f), np.linalg.norm(f, axis=1), np.linalg.norm(f[0], ord=np.inf),
+                 np.linalg.norm(f, ord="fro"), np.linalg.inv(spd), np.linalg.solve(spd, f[:, :2].T), np.linalg.det(spd),
+                 np.linalg.eig(spd), np.linalg.eigh(spd), np.linalg.eigvals(spd), np.linalg.svd(f),
+                 np.linalg.qr(f), np.linalg.cholesky(spd), np.linalg.lstsq(spd, f[0, :2], rcond=None),
+                 np.linalg.pinv(f), np.linalg.matrix_rank(f), np.linalg.slogdet(spd), np.linalg.cond(spd),
+                 np.linalg.matrix_power(spd, 3), np.linalg.multi_dot([spd, spd, spd])],
+        lambda: [np.fft.fft(f[0]), np.fft.ifft(f[0]), np.fft.rfft(f[0]), np.fft.irfft(f[0]), np.fft.fft2(f),
+                 np.fft.fftfreq(4), np.fft.fftshift(f)],
+        lambda: [np.polynomial.Polynomial([1.0, 2.0])(0.5), repr(np.polynomial.Polynomial([1.0, 2.0])),
+                 np.polynomial.Polynomial.fit(f[0], f[1], 1), np.polynomial.chebyshev.chebval(0.5, [1.0, 2.0]),
+                 np.poly1d([1.0, 2.0])(3.0)],
+        # numpy.random: Generator, bit generators, the legacy global generator (re-seeded before the program)
+        lambda: [rng.normal(size=3), rng.normal(0.0, np.ones(2)), rng.uniform(-1, 1, (2, 2)),
+                 rng.uniform(np.zeros(2), np.ones(2)), rng.integers(0, 5, 3), rng.integers(5),
+                 rng.choice(5, 3), rng.choice(f.ravel(), 2, replace=False), rng.choice(3, p=[0.2, 0.3, 0.5]),
+                 rng.choice(f, 1, axis=0), rng.random(3), rng.standard_normal(2), rng.permutation(3),
+                 rng.shuffle(np.arange(3)), rng.multivariate_normal(np.zeros(2), spd), rng.exponential(size=2),
+                 rng.beta(1.0, 1.0), rng.gamma(1.0), rng.poisson(1.0), rng.binomial(3, 0.5), rng.dirichlet([1.0, 1.0]),
+                 rng.laplace(), rng.triangular(0, 1, 2), rng.lognormal(), rng.vonmises(0.0, 1.0),
+                 np.random.default_rng(), np.random.default_rng([1, 2]), np.random.Generator(np.random.PCG64(1)),
+                 np.random.SeedSequence(0).spawn(1), np.random.MT19937(0), np.random.Philox(0), np.random.SFC64(0)],
+        lambda: [np.random.rand(2), np.random.randn(2), np.random.normal(size=2), np.random.uniform(size=2),
+                 np.random.randint(3), np.random.choice(3), np.random.permutation(3), np.random.random(),
+                 np.random.RandomState(0).normal()],
+    ]
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        for step in steps:
+            try:
+                step()
+            except Exception:  # noqa: BLE001 - the error paths above raise on purpose
+                pass
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -472,6 +617,7 @@ def main(workdir: str) -> None:
     code_lines = code.splitlines()
 
     try:
+        _warm_up_numpy()
         program_builtins = (_build_guarded_builtins(frozenset(cfg["allowed_modules"]),
                                                     frozenset(cfg["forbidden_attributes"]),
                                                     list(cfg["forbidden_builtins"]))

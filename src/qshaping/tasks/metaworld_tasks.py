@@ -1,4 +1,4 @@
-"""The nine MetaWorld v3 tasks (Sawyer arm, single task, one fixed goal each).
+"""The nine MetaWorld v3 tasks (Sawyer arm, single task, object and goal placement drawn from the reset seed).
 
 Which MetaWorld env, and why: ``Meta-World/MT1`` re-samples one of 50 goal variations at every reset, from a
 random generator that ``reset(seed=...)`` does not re-seed (``SawyerXYZEnv.reset`` ignores its seed; the task
@@ -6,9 +6,10 @@ is picked by a wrapper from the env's ``np_random`` before that). The variation 
 on how many resets the env has seen, and an episode replayed in a fresh env (how runs resume) would start
 elsewhere. ``Meta-World/goal_observable`` instead draws one variation (object and goal positions) when the env
 is built, from its ``seed`` argument, and keeps it; the goal position is part of the observation. We build it
-with the fixed seed :data:`GOAL_SEED`, so every episode of a task starts from the same state (MuJoCo adds no
-noise) and ``reset(seed=s)`` followed by the same actions is bit-identical, in this env or a fresh one. This is
-the usual single-goal setting of single-task MetaWorld RL results; the reset seed has no effect here.
+with the fixed seed :data:`GOAL_SEED` and wrap it in :class:`SeededPlacement`, which re-draws the placement
+from the task's random reset space with a generator seeded by ``reset(seed=s)``: episodes vary (as in MT1, but
+over the whole reset space rather than 50 presampled variations), and ``reset(seed=s)`` followed by the same
+actions is bit-identical, in this env or a fresh one (MuJoCo adds no noise).
 
 Episode end: the Sawyer env sets ``truncated=True`` by itself on step 500 (``max_path_length``) and raises if
 stepped further; we add Gymnasium's ``TimeLimit(500)`` too, which truncates on the same step, so the limit is
@@ -34,6 +35,7 @@ import functools
 from dataclasses import dataclass
 
 import gymnasium as gym
+import numpy as np
 
 from qshaping.tasks.base import Task
 from qshaping.tasks.registry import register
@@ -204,7 +206,7 @@ def obs_descriptions(spec: _Spec) -> list[str]:
     current = _frame_descriptions(spec)
     previous = [f"previous step's value of obs[{i}] ({line}); equal to obs[{i}] right after reset"
                 for i, line in enumerate(current)]
-    goal = [f"goal: {spec.goal}, {a} in m (constant: one fixed goal per task)" for a in _XYZ]
+    goal = [f"goal: {spec.goal}, {a} in m (constant within an episode; drawn anew at each reset)" for a in _XYZ]
     return current + previous + goal
 
 
@@ -217,13 +219,31 @@ ACT_DESCRIPTIONS = (
 
 
 def make_metaworld_env(env_name: str) -> gym.Env:
-    """``Meta-World/goal_observable`` for ``env_name`` (e.g. ``door-close-v3``), fixed goal, float32 spaces."""
+    """``Meta-World/goal_observable`` for ``env_name`` (e.g. ``door-close-v3``): seeded placement, float32 spaces."""
     import metaworld  # noqa: F401  (registers the Meta-World/... ids)
 
     env = gym.make("Meta-World/goal_observable", env_name=env_name, seed=GOAL_SEED,
                    max_episode_steps=MAX_EPISODE_STEPS, disable_env_checker=True)
     # The declared space has zero bounds for the (observable) goal; step() clips to this recomputed one.
-    return Float32BoxEnv(env, observation_space=env.unwrapped.sawyer_observation_space)
+    return SeededPlacement(Float32BoxEnv(env, observation_space=env.unwrapped.sawyer_observation_space))
+
+
+class SeededPlacement(gym.Wrapper):
+    """Object and goal placement drawn from the reset seed: varied episodes that replay exactly.
+
+    MetaWorld's own reset ignores its seed. This wrapper unfreezes the Sawyer env's placement vector and
+    re-seeds the generator it is drawn from (``np_random``) with the reset seed, so ``reset(seed=s)`` gives
+    placement ``s`` from the task's random reset space, in any env, whatever came before. Without a seed the
+    fixed placement of ``GOAL_SEED`` is used.
+    """
+
+    def reset(self, *, seed=None, options=None):
+        inner = self.env.unwrapped
+        if seed is not None:
+            inner._freeze_rand_vec = False
+            inner.seeded_rand_vec = True
+            inner.np_random = np.random.Generator(np.random.PCG64(seed))
+        return self.env.reset(seed=seed, options=options)
 
 
 def _summary(spec: _Spec) -> str:
@@ -235,9 +255,9 @@ def _summary(spec: _Spec) -> str:
         f"target is kept within x in [-0.5, 0.5], y in [0.4, 1.0], z in [0.05, 0.5] m; action[3] closes (+1) "
         f"or opens (-1) the fingers. Reward each step, in [0, 10]: "
         f"{spec.reward}. Success (info['success'] = 1.0) when {spec.success}; success does not end the "
-        f"episode. The episode never terminates; it is truncated after {MAX_EPISODE_STEPS} steps. Every "
-        f"episode starts from the same state: one fixed object and goal placement (the goal is shown in "
-        f"obs[36:39]), with the gripper open. The observation stacks the current frame (obs[0:18]), the "
+        f"episode. The episode never terminates; it is truncated after {MAX_EPISODE_STEPS} steps. Each "
+        f"episode draws a new object and goal placement (the goal is shown in obs[36:39]); the gripper starts "
+        f"open. The observation stacks the current frame (obs[0:18]), the "
         f"previous step's frame (obs[18:36]) and the goal.{note}"
     )
 
