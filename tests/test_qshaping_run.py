@@ -125,3 +125,17 @@ def test_ablated_phases_leave_the_networks_alone(tmp_path):
     before = [p.detach().clone() for p in tr.agent.parameters()]
     methods.shaping_event(cfg, 200, 0).fn(tr)
     assert all(np.array_equal(a.numpy(), b.detach().numpy()) for a, b in zip(before, tr.agent.parameters()))
+
+
+def test_resume_during_annealing_with_advantage_targets(tmp_path, monkeypatch):
+    """Advantage targets depend on the pre-shaping critic: annealing after a resume must reuse them."""
+    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=300, n_states=300,
+                       q_target="advantage")
+    cfg = qs_config(shaping=sc)
+    create(cfg, tmp_path / "full").train()
+    with monkeypatch.context() as m:
+        _crash_in(m, 333)  # inside the annealing window, before selection rebuilds it anyway
+        with pytest.raises(Crash):
+            create(cfg, tmp_path / "crashed").train()
+    Trainer.resume(tmp_path / "crashed", events_for).train()
+    assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")

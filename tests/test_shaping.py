@@ -39,7 +39,8 @@ def test_q_and_policy_shaping_move_the_networks_the_right_way():
     s = torch.from_numpy(np.broadcast_to(tr.good_s, (P, *tr.good_s.shape)).copy())
     with torch.no_grad():
         dist_good_before = (ag.policy(s) - torch.from_numpy(tr.good_a)).abs().mean()
-    log = shape(ag, tr, cfg, gens())
+    log, offset = shape(ag, tr, cfg, gens())
+    assert offset is None  # literal targets need no baselines
     assert log["q_shaping_loss"][-1] < 0.2 * log["q_shaping_loss"][0]
     assert log["policy_shaping_loss"][-1] < log["policy_shaping_loss"][0]
     with torch.no_grad():

@@ -102,8 +102,12 @@ def shaping_event(cfg: RunConfig, step: int, index: int) -> Event:
         def td_loss():
             return tr.agent.critic_loss(tr.buffer.sample(tr.cfg.td3.batch_size, tr.rng_buffer), tr.rng_target)[0]
 
-        log = shape(tr.agent, triples, sc, gens, td_loss=td_loss if tr.buffer.size else None)
+        log, q_offset = shape(tr.agent, triples, sc, gens, td_loss=td_loss if tr.buffer.size else None)
         tr.state["anneal"] = {"set": rel, "start": tr.t}
+        if q_offset is not None:  # advantage targets: annealing must use the same per-member baselines
+            offsets = f"{HEURISTIC_DIR}/{name}-q-offset.npz"
+            np.savez(tr.run_dir / offsets, q_offset=q_offset, member_ids=np.asarray(tr.member_ids))
+            tr.state["anneal"]["q_offset"] = offsets
         after = tr.evaluate()  # the paper's "rapid verification": the heuristic's effect, right away
         return {"set": rel, "n_good": hs.n_good, "n_bad": hs.n_bad, "members": list(tr.member_ids),
                 "eval_before": before, "eval_after": after.return_mean.tolist(),

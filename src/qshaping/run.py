@@ -268,7 +268,12 @@ class Trainer:
             from qshaping.shaping.phases import AnnealedShaping, triples_from_set
 
             triples = triples_from_set(HeuristicSet.load(self.run_dir / spec["set"]), self.scaler.low, self.scaler.high)
-            self._annealer = (key, AnnealedShaping(self.agent, triples, self.cfg.shaping, spec["start"]))
+            q_offset = None
+            if "q_offset" in spec:  # per-member baselines of advantage targets, rows of the live members
+                with np.load(self.run_dir / spec["q_offset"]) as z:
+                    row = {int(m): i for i, m in enumerate(z["member_ids"])}
+                    q_offset = z["q_offset"][[row[m] for m in self.member_ids]]
+            self._annealer = (key, AnnealedShaping(self.agent, triples, self.cfg.shaping, spec["start"], q_offset))
         return self._annealer[1]
 
     # -- evaluation and logging ------------------------------------------------------------------------

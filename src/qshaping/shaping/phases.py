@@ -52,12 +52,18 @@ def _batch(arrays: Sequence[np.ndarray], idx: np.ndarray) -> list[torch.Tensor]:
 class ShapingLosses:
     """Samples heuristic minibatches per member and evaluates Eq. 1 and Eq. 2 on them."""
 
-    def __init__(self, agent: PopulationTD3, triples: Triples, cfg: ShapingConfig) -> None:
+    def __init__(self, agent: PopulationTD3, triples: Triples, cfg: ShapingConfig,
+                 q_offset: Optional[np.ndarray] = None) -> None:
+        """``q_offset`` (P, N): per-member baselines added to the heuristic Q (``advantage`` targets); computed
+        from the current target networks when omitted."""
         self.agent, self.triples, self.cfg = agent, triples, cfg
         self.all_s, self.all_a, q = triples.union()
-        self.all_q = np.broadcast_to(q, (agent.n_members, len(q))).astype(np.float32)
+        self.q_offset = None
         if cfg.q_target == "advantage":
-            self.all_q = self.all_q + self.state_values(self.all_s)
+            self.q_offset = self.state_values(self.all_s) if q_offset is None else np.asarray(q_offset, np.float32)
+        self.all_q = np.broadcast_to(q, (agent.n_members, len(q))).astype(np.float32)
+        if self.q_offset is not None:
+            self.all_q = self.all_q + self.q_offset
 
     @torch.no_grad()
     def state_values(self, states: np.ndarray) -> np.ndarray:
@@ -87,12 +93,13 @@ class ShapingLosses:
 
 
 def shape(agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, generators: Sequence[np.random.Generator],
-          td_loss: Optional[Callable[[], torch.Tensor]] = None) -> dict[str, list[float]]:
+          td_loss: Optional[Callable[[], torch.Tensor]] = None) -> tuple[dict[str, list[float]], Optional[np.ndarray]]:
     """Run one shaping phase in place: ``q_steps`` of Eq. 1, then ``policy_steps`` of Eq. 2.
 
     ``td_loss`` returns the per-member TD loss on a fresh replay minibatch; in ``mixed`` mode each Eq. 1 step
     minimises ``td_loss + q_weight * Eq. 1`` so the critic keeps meeting its TD targets while it is shaped.
-    Returns loss curves (member means, every 50th step) for the run's event log.
+    Returns loss curves (member means, every 50th step) for the run's event log, and the per-member Q
+    baselines used for ``advantage`` targets (None for ``literal``), which annealing must reuse.
     """
     losses = ShapingLosses(agent, triples, cfg)
     log: dict[str, list[float]] = {"q_shaping_loss": [], "td_loss": [], "policy_shaping_loss": []}
@@ -121,14 +128,15 @@ def shape(agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, generators
                 log["policy_shaping_loss"].append(float(lp.detach().mean()))
     if cfg.sync_targets:
         agent.sync_targets()
-    return log
+    return log, losses.q_offset
 
 
 class AnnealedShaping:
     """Eq. 1 and Eq. 2 kept in the TD3 losses after a shaping phase, with weight 1 -> 0 over ``anneal_steps``."""
 
-    def __init__(self, agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, start: int) -> None:
-        self.losses = ShapingLosses(agent, triples, cfg)
+    def __init__(self, agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, start: int,
+                 q_offset: Optional[np.ndarray] = None) -> None:
+        self.losses = ShapingLosses(agent, triples, cfg, q_offset)
         self.cfg, self.start = cfg, start
 
     def weight(self, t: int) -> float:
