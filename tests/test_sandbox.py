@@ -8,6 +8,7 @@ guards, and then the OS-level limits, still hold on their own.
 from __future__ import annotations
 
 import os
+import random
 import socket
 import tempfile
 import textwrap
@@ -170,6 +171,143 @@ def test_allowed_stdlib_and_numpy_features_work(outside):
         """)
     out = run_program(code, STATES, 0, FAST)
     assert out["good_actions"].shape == (8, 1)
+
+
+# A program as an LLM would write it: numpy functions and constants, array methods, array building, the rng,
+# diagnostics printed, and a few numpy errors caught on purpose. Its results are compared with the same code
+# run by numpy in this (test) process.
+REALISTIC = '''
+import math
+import numpy as np
+
+TASK = "Pendulum-v1"
+OBS_DIM = 3
+ACT_DIM = 1
+
+
+def heuristic(states, rng):
+    n = states.shape[0]
+    cos_t, sin_t, omega = states[:, 0], states[:, 1], states[:, 2]
+    theta = np.arctan2(sin_t, cos_t)
+    energy = 0.5 * omega ** 2 + 10.0 * (cos_t - 1.0)
+    pump = -2.0 * np.sign(omega) * np.abs(energy) / (np.abs(energy).max() + 1e-9)
+    pd = -np.round(3.0 * theta + 0.5 * omega, 3)
+    torque = np.clip(np.where(np.abs(theta) < np.pi / 4, pd, pump), -2.0, 2.0)
+    dist = np.linalg.norm(states, axis=1)
+    print(f"theta in [{theta.min():.3f}, {theta.max():.3f}], dtype {states.dtype}, shape {states.shape}")
+    print(states[:2])
+
+    m = states.reshape(n, 3).astype(np.float32).astype(np.float64)
+    stats = [np.min(theta), np.max(theta), np.amin(energy), np.amax(energy), np.round(np.mean(omega), 4),
+             math.pi, np.pi, np.linalg.norm(states), float(np.inf > 1e300), float(np.newaxis is None),
+             m.min(), m.max(), m.sum(), m.mean(), m.std(), m.argmax(), m.min(axis=1).sum(), m.max(axis=0).sum(),
+             m.sum(axis=1).mean(), m.mean(axis=0).std(), m.std(axis=0).max(), m.argmax(axis=1).sum(),
+             m.round(2).sum(), m.clip(-0.5, 0.5).sum(), m.var(), m.prod(axis=1).sum(), float(m.any()),
+             float((m > 0).all()), m.cumsum()[-1], m.ptp(), np.float32(0.25).round(1), dist.mean()]
+
+    caught = 0
+    try:
+        np.ones(2) + np.ones(3)
+    except ValueError:
+        caught += 1
+    try:
+        m.sum(axis=5)
+    except np.exceptions.AxisError:
+        caught += 1
+    try:
+        np.linalg.inv(np.zeros((2, 2)))
+    except np.linalg.LinAlgError:
+        caught += 1
+    stats.append(caught)
+
+    noise = rng.normal(0.0, 0.1, size=(n, 3))
+    pick = rng.integers(0, n, size=n)
+    subset = rng.choice(n, size=n // 2, replace=False)
+    good_states = np.concatenate([states, states[pick] + noise], axis=0)
+    good_actions = np.tile(torque[:, np.newaxis], (2, 1))
+    good_q = np.concatenate([np.array(stats, dtype=np.float64), 1.0 + dist])
+    bad_states = np.stack([cos_t, sin_t, omega], axis=1)[subset]
+    bad_actions = np.repeat(rng.uniform(-2.0, 2.0, size=(len(subset), 1)), 1, axis=1)
+    bad_q = -np.abs(np.repeat(dist[subset], 1)) - 0.5
+    return {"good_states": good_states, "good_actions": good_actions, "good_q": good_q,
+            "bad_states": bad_states, "bad_actions": bad_actions, "bad_q": bad_q}
+'''
+
+
+def test_a_realistic_numpy_program_runs_and_matches_numpy(outside):
+    for seed in (0, 7):
+        out = run_program(REALISTIC, STATES, seed, FAST)
+        ns: dict = {}
+        exec(compile(REALISTIC, "<realistic>", "exec"), ns)  # our own test code, run here for the expectation
+        expected = ns["heuristic"](STATES.copy(), np.random.default_rng(seed))
+        for k, v in expected.items():
+            np.testing.assert_allclose(out[k], np.asarray(v, dtype=np.float64), rtol=1e-12, atol=1e-12, err_msg=k)
+    theta = np.arctan2(STATES[:, 1], STATES[:, 0])
+    q = out["good_q"]
+    assert q[0] == theta.min() and q[1] == theta.max() and q[5] == q[6] == np.pi
+    assert q[10] == STATES.astype(np.float32).astype(np.float64).min()
+    assert q[32] == 3, "the three numpy errors raised inside the program were caught by it"
+    rng = np.random.default_rng(7)
+    noise = rng.normal(0.0, 0.1, size=(8, 3))
+    pick = rng.integers(0, 8, size=8)
+    np.testing.assert_allclose(out["good_states"][8:], STATES[pick] + noise)
+
+
+def test_warm_up_leaves_the_seeded_generators_alone(outside):
+    code = program("""
+        import random
+        def heuristic(states, rng):
+            q = np.array([np.random.rand(), np.random.normal(), random.random(), rng.normal(), rng.integers(100)])
+            return dict(good_states=np.zeros((5, 3)), good_actions=np.zeros((5, 1)), good_q=q,
+                        bad_states=np.zeros((0, 3)), bad_actions=np.zeros((0, 1)), bad_q=np.zeros(0))
+        """)
+    seed = 12345
+    legacy, rng = np.random.RandomState(seed), np.random.default_rng(seed)
+    expected = [legacy.rand(), legacy.normal(), random.Random(seed).random(), rng.normal(), rng.integers(100)]
+    np.testing.assert_array_equal(run_program(code, STATES, seed, FAST)["good_q"], expected)
+
+
+#: numpy members that must stay out of the sandbox: classes and modules are absent from the proxy, functions
+#: are stubs that refuse when called.
+ABSENT_NUMPY = ("memmap", "DataSource", "ctypeslib", "lib", "core", "ma", "testing", "rec", "char", "f2py",
+                "distutils", "compat", "matlib", "os", "sys")
+STUBBED_NUMPY = ("load", "save", "savez", "savez_compressed", "savetxt", "loadtxt", "genfromtxt", "fromfile",
+                 "fromregex", "from_dlpack", "byte_bounds", "info", "source", "lookfor", "show_config",
+                 "get_include", "set_string_function", "set_numeric_ops", "safe_eval", "deprecate", "who")
+
+
+def test_dangerous_numpy_members_stay_refused(outside):
+    # The static check refuses them by name...
+    for attr in ("load", "ctypeslib", "lib", "memmap", "fromfile", "set_numeric_ops", "core"):
+        err = expect("forbidden_name", program(f"def heuristic(states, rng):\n    return np.{attr}\n"))
+        assert repr(attr) in err.message
+    # ... and the numpy the program gets lacks them (the names as strings pass the static check).
+    code = program(f"""
+        ABSENT = {ABSENT_NUMPY!r}
+        STUBBED = {STUBBED_NUMPY!r}
+        INTERNAL = [(np.linalg, "linalg"), (np.fft, "helper"), (np.random, "mtrand"), (np.random, "bit_generator"),
+                    (np.polynomial, "polyutils"), (np.polynomial.polynomial, "pu")]
+        def heuristic(states, rng):
+            present = [n for n in ABSENT if hasattr(np, n)] + [n for m, n in INTERNAL if hasattr(m, n)]
+            missing = [n for n in STUBBED if not hasattr(np, n)]
+            if present or missing:
+                raise AssertionError(f"present: {{present}}, missing stubs: {{missing}}")
+            n = states.shape[0]
+            return dict(good_states=states, good_actions=np.zeros((n, 1)), good_q=np.ones(n),
+                        bad_states=states, bad_actions=np.zeros((n, 1)), bad_q=-np.ones(n))
+        """)
+    run_program(code, STATES, 0, FAST)
+    # Without the static check: the stubs refuse, absent members are absent, numpy's internals stay refused.
+    for call in ("np.load('x.npy')", "np.fromfile('x')", "np.set_numeric_ops(add=np.subtract)"):
+        err = expect("forbidden_name", program(f"def heuristic(states, rng):\n    return {call}\n"),
+                     _skip_static_check=True)
+        assert "is not available in the sandbox" in err.message
+    err = expect("runtime_error", program("def heuristic(states, rng):\n    return np.lib.npyio\n"),
+                 _skip_static_check=True)
+    assert "AttributeError" in err.message and "lib" in err.message
+    for line in ("import numpy.core._methods", "from numpy.core import _methods", "import numpy.lib.npyio"):
+        expect("forbidden_import", program(f"{line}\ndef heuristic(states, rng):\n    return 1\n"),
+               _skip_static_check=True)
 
 
 def test_run_heuristic_builds_a_validated_set(outside):

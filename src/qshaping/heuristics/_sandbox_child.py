@@ -245,6 +245,9 @@ def _build_guarded_builtins(allowed_modules: frozenset, forbidden_attrs: frozens
                 and name not in allowed_modules:
             # PyImport_Import, called by C code (numpy) while the program's frame is current: it ignores the
             # return value and takes the module from sys.modules itself. A program imitating the call gets None.
+            # Most such look-ups (ndarray.min/max/sum/..., exception types) are cached by numpy during
+            # _warm_up_numpy() and never get here; the rest (numpy re-imports numpy.core._dtype for every
+            # str()/repr() of a dtype) only ever reach modules that are already loaded.
             return None
         if level != 0 or name not in allowed_modules or name not in memo:
             message = f"forbidden import: {name!r} is not in the sandbox allow-list" if level == 0 \

@@ -23,10 +23,15 @@ Layers of protection, outermost first:
    single-thread settings (``OMP_NUM_THREADS=1``, ``OMP_WAIT_POLICY=PASSIVE``).
 2. **Run-time guards in the child** (defence in depth): restricted builtins (no ``open``, ``eval``,
    ``exec``, ``getattr``, ... - calling one reports ``forbidden_name``), an import function that only hands
-   out proxies of the allowed modules holding their public, non-I/O attributes, and an audit hook
-   (:func:`sys.addaudithook`) that refuses opening files, sockets, subprocesses, ``os.*`` operations,
-   ``ctypes``, new imports and frame introspection while the program runs. Everything the program may
-   import is imported before it runs.
+   out proxies of the allowed modules, and an audit hook (:func:`sys.addaudithook`) that refuses opening
+   files, sockets, subprocesses, ``os.*`` operations, ``ctypes``, new imports and frame introspection while
+   the program runs. A proxy holds everything its module defines (its ``__dict__``: ``np.abs``,
+   ``np.min``, ``np.round``, ``np.pi``, ``np.newaxis``, ``np.float32``, ...) except names starting with
+   ``_``, other modules and the deny-list :data:`FORBIDDEN_ATTRIBUTES` (file I/O, ``ctypes``,
+   ``memmap``, ``lib``, ``core``, ...). Everything the program may import is imported before it runs, and
+   numpy's lazily imported helpers (``numpy.core._methods`` behind ``ndarray.min/max/sum/mean/std/...``,
+   ``numpy.core._exceptions``, ...) are imported and each common array method, printing, error path,
+   ``linalg``, ``fft`` and ``random`` call is run once beforehand, so that numpy has cached them.
 3. **Static check** (:func:`check_static`, before anything runs): the program must parse, import only
    allowed modules and use no forbidden builtin, dunder name, attribute starting with ``_`` or I/O /
    introspection attribute (``load``, ``tofile``, ``lib``, ``gi_frame``, ...).
@@ -122,6 +127,8 @@ FORBIDDEN_ATTRIBUTES: frozenset[str] = frozenset({
     "lib", "core", "distutils", "f2py", "testing", "compat", "ma", "rec", "char", "matlib", "os", "sys",
     "info", "source", "lookfor", "who", "show_config", "show_runtime", "get_include", "test", "add_newdoc",
     "set_string_function", "safe_eval", "deprecate",
+    # replaces ndarray arithmetic for the whole process (the runner's own code included) with program callables
+    "set_numeric_ops",
     # typing helpers that evaluate strings
     "get_type_hints", "ForwardRef",
     # frames, code and generator internals (they lead to the real builtins)
