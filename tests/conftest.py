@@ -25,3 +25,28 @@ def tiny_config(**overrides) -> RunConfig:
 @pytest.fixture
 def tiny():
     return tiny_config
+
+
+class Crash(Exception):
+    """Stands for a process killed mid-run (kill -9 is tested for real in test_train.py)."""
+
+
+def crash_training(trainer, at_step: int) -> None:
+    """Train ``trainer`` until it is about to take step ``at_step``, then 'crash' (nothing is saved then)."""
+    from qshaping.run import Trainer
+
+    real_step = Trainer.step
+
+    def step(self):
+        if self.t == at_step:
+            raise Crash()
+        real_step(self)
+
+    Trainer.step = step
+    try:
+        trainer.train()
+    except Crash:
+        return
+    finally:
+        Trainer.step = real_step
+    raise AssertionError(f"the run finished before step {at_step}")

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import tiny_config
+from conftest import Crash, crash_training, tiny_config
 
 from qshaping import cli, methods
 from qshaping.config import SelectionConfig, ShapingConfig
@@ -55,11 +55,11 @@ def test_baseline_with_the_same_selection(tmp_path):
     assert len([r for r in read_metrics(tmp_path / "b") if r["step"] == "400"]) == 1
 
 
-class Crash(Exception):
-    pass
-
-
-def _crash_in(monkeypatch, where):
+def _crash(monkeypatch, trainer, where) -> None:
+    """Run ``trainer`` until it 'crashes' at a step (int), inside shaping, or inside selection."""
+    if isinstance(where, int):
+        crash_training(trainer, where)
+        return
     if where == "shaping":
         real = phases.shape
 
@@ -71,14 +71,8 @@ def _crash_in(monkeypatch, where):
         def boom(self, index):
             raise Crash()
         monkeypatch.setattr(Trainer, "select_members", boom)
-    else:
-        real_step = Trainer.step
-
-        def boom(self):
-            if self.t == where:
-                raise Crash()
-            real_step(self)
-        monkeypatch.setattr(Trainer, "step", boom)
+    with pytest.raises(Crash):
+        trainer.train()
 
 
 @pytest.fixture(scope="module")
@@ -92,9 +86,7 @@ def full_run(tmp_path_factory):
 def test_resume_in_every_phase_equals_uninterrupted(tmp_path, monkeypatch, where, full_run):
     cfg = qs_config()
     with monkeypatch.context() as m:
-        _crash_in(m, where)
-        with pytest.raises(Crash):
-            create(cfg, tmp_path / "crashed").train()
+        _crash(m, create(cfg, tmp_path / "crashed"), where)
 
     def no_provider(*a, **k):
         raise AssertionError("the provider was asked again on resume")
@@ -133,9 +125,7 @@ def test_resume_during_annealing_with_advantage_targets(tmp_path, monkeypatch):
                        q_target="advantage")
     cfg = qs_config(shaping=sc)
     create(cfg, tmp_path / "full").train()
-    with monkeypatch.context() as m:
-        _crash_in(m, 333)  # inside the annealing window, before selection rebuilds it anyway
-        with pytest.raises(Crash):
-            create(cfg, tmp_path / "crashed").train()
+    # inside the annealing window, before selection rebuilds the annealer anyway
+    crash_training(create(cfg, tmp_path / "crashed"), 333)
     Trainer.resume(tmp_path / "crashed", events_for).train()
     assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import tiny_config
+from conftest import crash_training, tiny_config
 
 from qshaping.agents.evaluate import evaluate_members
 from qshaping.heuristics.heuristic_set import HeuristicSet
@@ -124,26 +124,12 @@ def test_bad_arguments_are_refused(task, hs):
         HeuristicQEstimator(empty, low, high)
 
 
-class Crash(Exception):
-    pass
-
-
-def test_shaped_run_resumes_mid_episode_like_an_uninterrupted_one(task, hs, tmp_path, monkeypatch):
+def test_shaped_run_resumes_mid_episode_like_an_uninterrupted_one(task, hs, tmp_path):
     spec = RewardShapingSpec(base_task=task.id, weight=50.0)
     cfg = tiny_config(steps=300, population=2)
     create_reward_shaped_run(cfg, tmp_path / "full", spec, hs).train()
-    trainer = create_reward_shaped_run(cfg, tmp_path / "crashed", spec, hs)
-    real_step = Trainer.step
-
-    def crashing_step(self):
-        if self.t == 150:  # last checkpoint at 100: resuming replays 100 actions through the wrapper
-            raise Crash()
-        real_step(self)
-
-    monkeypatch.setattr(Trainer, "step", crashing_step)
-    with pytest.raises(Crash):
-        trainer.train()
-    monkeypatch.setattr(Trainer, "step", real_step)
+    # last checkpoint at 100: resuming replays 100 actions through the wrapper
+    crash_training(create_reward_shaped_run(cfg, tmp_path / "crashed", spec, hs), 150)
     resumed = resume_reward_shaped_run(tmp_path / "crashed")
     assert resumed.t == 100
     resumed.train()

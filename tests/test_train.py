@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import tiny_config
+from conftest import crash_training, tiny_config
 
 from qshaping import cli
 from qshaping.run import RunError, Trainer, read_metrics
@@ -45,26 +45,11 @@ def test_population_equals_single_runs_with_matching_seeds(tmp_path):
         assert [int(r["total_env_steps"]) for r in mine] == [3 * int(r["step"]) for r in single]
 
 
-class Crash(Exception):
-    pass
-
-
 @pytest.mark.parametrize("crash_at", [50, 150, 333, 599])
-def test_resume_after_crash_equals_uninterrupted_run(tmp_path, monkeypatch, crash_at):
+def test_resume_after_crash_equals_uninterrupted_run(tmp_path, crash_at):
     cfg = tiny_config(population=2)
     full = run(cfg, tmp_path / "full")
-    trainer = Trainer.create(cfg, tmp_path / "crashed")
-    real_step = Trainer.step
-
-    def crashing_step(self):
-        if self.t == crash_at:
-            raise Crash()
-        real_step(self)
-
-    monkeypatch.setattr(Trainer, "step", crashing_step)
-    with pytest.raises(Crash):
-        trainer.train()
-    monkeypatch.setattr(Trainer, "step", real_step)
+    crash_training(Trainer.create(cfg, tmp_path / "crashed"), crash_at)
     resumed = Trainer.resume(tmp_path / "crashed")
     assert resumed.t == (crash_at // 100) * 100
     resumed.train()
