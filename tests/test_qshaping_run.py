@@ -119,7 +119,7 @@ def test_ablated_phases_leave_the_networks_alone(tmp_path):
     assert all(np.array_equal(a.numpy(), b.detach().numpy()) for a, b in zip(before, tr.agent.parameters()))
 
 
-def test_resume_during_annealing_with_advantage_targets(tmp_path, monkeypatch):
+def test_resume_during_annealing_with_advantage_targets(tmp_path):
     """Advantage targets depend on the pre-shaping critic: annealing after a resume must reuse them."""
     sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=300, n_states=300,
                        q_target="advantage")
