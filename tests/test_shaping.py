@@ -99,3 +99,16 @@ def test_ranking_success_first_then_return():
     returns = np.array([10.0, 50.0, 30.0, 50.0])
     assert rank_members(returns, None) == [1, 3, 2, 0]
     assert rank_members(returns, np.array([0.9, 0.1, 0.9, 0.0])) == [2, 0, 1, 3]
+
+
+def test_members_can_be_read_written_copied_and_dropped():
+    ag = agent()
+    w2 = ag.member_state(2)
+    ag.set_member_state(0, w2)
+    assert torch.equal(ag.actor.layers[0].weight[0], ag.actor.layers[0].weight[2])
+    ag.select([1, 1, 2])  # drop member 0, copy member 1
+    assert ag.n_members == 3 and torch.equal(ag.q1.layers[1].weight[0], ag.q1.layers[1].weight[1])
+    s = torch.zeros(3, 4, OBS)
+    assert ag.policy(s).shape == (3, 4, ACT)
+    ag.update({"obs": s, "actions": torch.zeros(3, 4, ACT), "rewards": torch.zeros(3, 4), "next_obs": s,
+               "terminated": torch.zeros(3, 4)}, [torch.Generator().manual_seed(i) for i in range(3)])

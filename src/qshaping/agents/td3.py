@@ -183,7 +183,9 @@ class PopulationTD3(nn.Module):
 
     # -- population surgery ----------------------------------------------------------------------------
     def select(self, index: Sequence[int]) -> None:
-        """Keep (and reorder) members ``index``: networks, targets and Adam moments alike."""
+        """Keep (and reorder) members ``index``: networks, targets and Adam moments alike.
+
+        An index may repeat, which copies that member (e.g. to clone the best one)."""
         idx = torch.as_tensor(list(index), dtype=torch.long)
         old = {"actor": (self.actor_opt, list(self.actor.parameters())),
                "critic": (self.critic_opt, self._critic_params())}
@@ -204,6 +206,13 @@ class PopulationTD3(nn.Module):
         """A copy of one member's network weights (for inspection or export)."""
         return {name: t[member].detach().clone() for name, t in self.state_dict().items()
                 if t.dim() > 0 and t.shape[0] == self.n_members and not name.startswith("obs_scaler")}
+
+    def set_member_state(self, member: int, state: dict[str, torch.Tensor]) -> None:
+        """Overwrite one member's network weights with ``state`` (as returned by :meth:`member_state`)."""
+        own = self.state_dict()
+        with torch.no_grad():
+            for name, value in state.items():
+                own[name][member].copy_(value)
 
     def full_state(self) -> dict:
         """Networks, targets, optimiser moments and the update counter (for checkpoints)."""
