@@ -44,7 +44,7 @@ def obtain_program(task: Task, sc: ShapingConfig, seed: int, record_dir: Path) -
                                    record_dir=record_dir)
         return result.best.code
     except (HeuristicsNotObtained, ProviderError) as e:
-        raise RunError(f"no usable heuristic from {sc.heuristic!r}: {e} (records in {record_dir})") from e
+        raise RunError(f"no usable heuristic from {sc.heuristic!r}: {e}") from e
 
 
 def prepare_heuristic(trainer: Trainer) -> Path:
