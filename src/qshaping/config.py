@@ -102,7 +102,7 @@ class ShapingConfig:
     bad_margin: float = 0.5  # Eq. 2's push-away term is clipped at this distance (in [-1, 1] action units)
     batch_size: int = 256  # heuristic triples per gradient step
     sync_targets: bool = True  # copy shaped networks into the target networks after shaping
-    anneal_steps: int = 5_000  # keep Eq. 1/Eq. 2 in the TD losses afterwards, weight decaying 1 -> 0 over this
+    anneal_steps: int = 10_000  # keep Eq. 1/Eq. 2 in the TD losses afterwards, weight decaying 1 -> 0 over this
     n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
     retries: int = 2  # provider retries with error feedback
     samples: int = 1  # programs requested from the provider; the first that passes the contract is used

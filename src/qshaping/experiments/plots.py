@@ -35,7 +35,7 @@ def plot_learning_curves(runs: Mapping[str, Path], out: Path, title: str = "",
         ax.grid(alpha=0.3)
         if threshold is not None:
             ax.axhline(threshold, color="grey", ls="--", lw=1, label="80% of peak")
-    axes[0].set_ylabel("eval return (10 deterministic episodes)")
+    axes[0].set_ylabel("eval return (deterministic episodes)")
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
