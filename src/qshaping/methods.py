@@ -14,6 +14,7 @@ files and never asks the provider again. Keeping this a function of ``config.jso
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any, Sequence
@@ -79,10 +80,8 @@ def heuristic_set(trainer: Trainer, name: str) -> tuple[HeuristicSet, str]:
         hs = run_heuristic(code, trainer.task, states, trainer.cfg.seed)
     except SandboxError as e:
         raise RunError(f"the heuristic program failed on visited states ({e.reason}): {e.message}") from e
-    hs = HeuristicSet(**{k: getattr(hs, k) for k in ("good_states", "good_actions", "good_q", "bad_states",
-                                                     "bad_actions", "bad_q")},
-                      provenance={"program": f"{HEURISTIC_DIR}/{PROGRAM}", "provider": trainer.cfg.shaping.heuristic,
-                                  "n_states": len(states), "step": trainer.t})
+    hs = dataclasses.replace(hs, provenance={"program": f"{HEURISTIC_DIR}/{PROGRAM}", "step": trainer.t,
+                                             "provider": trainer.cfg.shaping.heuristic, "n_states": len(states)})
     hs.save(path)
     return hs, rel
 
