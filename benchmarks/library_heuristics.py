@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import inspect
-import math
 import sys
 import time
 from pathlib import Path

@@ -25,8 +25,8 @@ import torch
 from qshaping.config import EvalConfig, RunConfig, SelectionConfig, ShapingConfig, TD3Config
 from qshaping.experiments.metrics import mean_curve, run_curves, steps_to_threshold, threshold
 from qshaping.heuristics.library import library_path
-from qshaping.methods import HEURISTIC_DIR, PROGRAM, events_for
-from qshaping.run import Trainer, atomic_write_text
+from qshaping.methods import open_run, store_program
+from qshaping.run import run_complete
 
 
 def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
@@ -44,15 +44,11 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                     eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes),
                     shaping=shaping, selection=selection)
     run_dir = out / method
-    if (run_dir / "status.json").exists() and json.loads((run_dir / "status.json").read_text())["status"] == "complete":
+    if run_complete(run_dir):
         return run_dir
-    if (run_dir / "config.json").exists():
-        tr = Trainer.resume(run_dir, events_for)
-    else:
-        tr = Trainer.create(cfg, run_dir, events_for(cfg))
-        if qs:  # the hand-written library program (provenance: qshaping developers), no provider involved
-            (run_dir / HEURISTIC_DIR).mkdir(exist_ok=True)
-            atomic_write_text(run_dir / HEURISTIC_DIR / PROGRAM, library_path(args.task).read_text())
+    tr = open_run(cfg, run_dir)
+    if qs and tr.t == 0:  # the hand-written library program (provenance: qshaping developers), no provider
+        store_program(run_dir, library_path(args.task).read_text())
     t0 = time.time()
     tr.train(progress=False)
     print(f"[{method}] trained in {time.time() - t0:.0f} s -> {run_dir}", flush=True)

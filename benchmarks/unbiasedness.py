@@ -44,9 +44,9 @@ from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.heuristics.library import load_library_program
 from qshaping.heuristics.providers.corrupt import corrupt_program, parse_corruption
 from qshaping.heuristics.sandbox import run_heuristic
-from qshaping.methods import HEURISTIC_DIR, PROGRAM, _visited_states, events_for
+from qshaping.methods import events_for, open_run, store_program, visited_states
 from qshaping.reward_shaping import RewardShapingSpec, create_reward_shaped_run, resume_reward_shaped_run
-from qshaping.run import Trainer, atomic_write_text, read_metrics
+from qshaping.run import Trainer, read_metrics, run_complete
 from qshaping.tasks import Task, get_task
 
 ALL_METHODS = ("td3", "qs-library", "qs-flip", "qs-random", "rs-flip", "rs-random", "rs-library")
@@ -91,7 +91,7 @@ def reward_shaping_set(cfg: RunConfig, task: Task, code: str, n_states: int) -> 
         tr = Trainer(cfg, Path(tmp), task=task)
         while tr.t < shape_at:
             tr.step()  # t <= learning_starts: uniform actions, no TD update
-        states = _visited_states(tr, n_states, SHAPING_NAME)
+        states = visited_states(tr, n_states, SHAPING_NAME)
     hs = run_heuristic(code, task, states, cfg.seed)
     return HeuristicSet(**{k: getattr(hs, k) for k in ("good_states", "good_actions", "good_q", "bad_states",
                                                        "bad_actions", "bad_q")},
@@ -99,15 +99,10 @@ def reward_shaping_set(cfg: RunConfig, task: Task, code: str, n_states: int) -> 
                                     f"(uniform random actions), drawn as {SHAPING_NAME}"})
 
 
-def _complete(run_dir: Path) -> bool:
-    status = run_dir / "status.json"
-    return status.exists() and json.loads(status.read_text())["status"] == "complete"
-
-
 def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
     """Train (or resume, or reuse) one method's run; returns its folder."""
     run_dir = out / method
-    if _complete(run_dir):
+    if run_complete(run_dir):
         return run_dir
     family, _, kind = method.partition("-")
     kind = kind or None
@@ -122,13 +117,10 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
             spec = RewardShapingSpec(base_task=task.id, weight=args.rs_weight, gamma=cfg.td3.gamma,
                                      source=heuristic_spec(kind))
             tr = create_reward_shaped_run(cfg, run_dir, spec, hs, events_for(cfg), program=code)
-    elif (run_dir / "config.json").exists():
-        tr = Trainer.resume(run_dir, events_for)
     else:
-        tr = Trainer.create(cfg, run_dir, events_for(cfg))
-        if family == "qs":  # the (corrupted) library program; no provider involved
-            (run_dir / HEURISTIC_DIR).mkdir(exist_ok=True)
-            atomic_write_text(run_dir / HEURISTIC_DIR / PROGRAM, heuristic_program(task, kind))
+        tr = open_run(cfg, run_dir)
+        if family == "qs" and tr.t == 0:  # the (corrupted) library program; no provider involved
+            store_program(run_dir, heuristic_program(task, kind))
     t0 = time.time()
     tr.train(progress=False)
     print(f"[{method}] trained in {time.time() - t0:.0f} s -> {run_dir}", flush=True)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
@@ -11,8 +10,8 @@ from conftest import Crash, crash_training, tiny_config
 from qshaping import cli, methods
 from qshaping.config import SelectionConfig, ShapingConfig
 from qshaping.heuristics.library import library_path
-from qshaping.methods import HEURISTIC_DIR, PROGRAM, event_log, events_for
-from qshaping.run import Trainer, atomic_write_text, read_metrics
+from qshaping.methods import HEURISTIC_DIR, event_log, events_for, store_program
+from qshaping.run import Trainer, read_metrics
 from qshaping.shaping import phases
 
 
@@ -25,8 +24,7 @@ def qs_config(**over):
 
 def create(cfg, path):
     tr = Trainer.create(cfg, path, events_for(cfg))
-    (path / HEURISTIC_DIR).mkdir()
-    atomic_write_text(path / HEURISTIC_DIR / PROGRAM, library_path(cfg.task).read_text())
+    store_program(path, library_path(cfg.task).read_text())
     return tr
 
 

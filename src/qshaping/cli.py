@@ -148,8 +148,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """Q-shaping (library heuristic) vs TD3 on the embedded default: same seed, same backbone, a PNG."""
     from qshaping.experiments.metrics import mean_curve, run_curves, steps_to_threshold, threshold
     from qshaping.experiments.plots import plot_learning_curves
-    from qshaping.methods import events_for, prepare
-    from qshaping.run import Trainer
+    from qshaping.methods import open_run, prepare
 
     _set_threads(args.threads)
     root = Path(args.out) if args.out else Path("runs/demo")
@@ -160,10 +159,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     runs = {}
     for name, cfg in cfgs.items():
         run_dir = root / name
-        if (run_dir / "config.json").exists():
-            trainer = Trainer.resume(run_dir, events_for)
-        else:
-            trainer = Trainer.create(cfg, run_dir, events_for(cfg), argv=sys.argv)
+        trainer = open_run(cfg, run_dir, argv=sys.argv)
         prepare(trainer)
         trainer.train(progress=True)
         runs[name] = run_dir

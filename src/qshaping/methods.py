@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -48,18 +48,25 @@ def obtain_program(task: Task, sc: ShapingConfig, seed: int, record_dir: Path) -
         raise RunError(f"no usable heuristic from {sc.heuristic!r}: {e}") from e
 
 
-def prepare_heuristic(trainer: Trainer) -> Path:
-    """Obtain the run's heuristic program from its provider (once) and store it with its records."""
-    hdir = trainer.run_dir / HEURISTIC_DIR
-    program = hdir / PROGRAM
-    if not program.exists():
-        hdir.mkdir(parents=True, exist_ok=True)
-        code = obtain_program(trainer.task, trainer.cfg.shaping, trainer.cfg.seed, hdir / "records")
-        atomic_write_text(program, code)
+def store_program(run_dir: Path, code: str) -> Path:
+    """Store ``code`` as the run's heuristic program (later phases and resumes read it from there)."""
+    program = Path(run_dir) / HEURISTIC_DIR / PROGRAM
+    program.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(program, code)
     return program
 
 
-def _visited_states(trainer: Trainer, n: int, name: str) -> np.ndarray:
+def prepare_heuristic(trainer: Trainer) -> Path:
+    """Obtain the run's heuristic program from its provider (once) and store it with its records."""
+    program = trainer.run_dir / HEURISTIC_DIR / PROGRAM
+    if program.exists():
+        return program
+    records = trainer.run_dir / HEURISTIC_DIR / "records"
+    return store_program(trainer.run_dir, obtain_program(trainer.task, trainer.cfg.shaping, trainer.cfg.seed, records))
+
+
+def visited_states(trainer: Trainer, n: int, name: str) -> np.ndarray:
+    """Up to ``n`` states pooled from every live member's replay buffer, drawn by a stream named after the phase."""
     pooled = np.concatenate([trainer.buffer.states(p) for p in range(len(trainer.member_ids))])
     rng = SeedTree(trainer.cfg.seed).numpy(f"heuristic_states/{name}")
     take = rng.choice(len(pooled), size=min(n, len(pooled)), replace=False)
@@ -75,7 +82,7 @@ def heuristic_set(trainer: Trainer, name: str) -> tuple[HeuristicSet, str]:
     from qshaping.heuristics.sandbox import SandboxError, run_heuristic
 
     code = prepare_heuristic(trainer).read_text()
-    states = _visited_states(trainer, trainer.cfg.shaping.n_states, name)
+    states = visited_states(trainer, trainer.cfg.shaping.n_states, name)
     try:
         hs = run_heuristic(code, trainer.task, states, trainer.cfg.seed)
     except SandboxError as e:
@@ -141,6 +148,13 @@ def events_for(cfg: RunConfig) -> Sequence[Event]:
     if cfg.selection is not None:
         events.append(selection_event(cfg))
     return events
+
+
+def open_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> Trainer:
+    """Resume the run in ``run_dir`` if there is one, else create it from ``cfg`` (with its method's phases)."""
+    if (Path(run_dir) / "config.json").exists():
+        return Trainer.resume(run_dir, events_for)
+    return Trainer.create(cfg, run_dir, events_for(cfg), argv=argv)
 
 
 def prepare(trainer: Trainer) -> None:

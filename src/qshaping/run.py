@@ -40,7 +40,7 @@ from qshaping.agents.buffer import PopulationReplayBuffer
 from qshaping.agents.evaluate import EvalResult, evaluate_members
 from qshaping.agents.rollout import MemberEnvs
 from qshaping.agents.td3 import ActionScaler, PopulationTD3
-from qshaping.config import RunConfig, config_to_dict, load_config, save_config
+from qshaping.config import RunConfig, load_config, save_config
 from qshaping.seeding import SeedTree
 from qshaping.tasks import Task, get_task
 
@@ -448,6 +448,14 @@ class Trainer:
         os.replace(path.with_suffix(".csv.tmp"), path)
         log = self.state.get("event_log", [])
         atomic_write_text(self.run_dir / "events.jsonl", "".join(json.dumps(e, default=float) + "\n" for e in log))
+
+
+def run_complete(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds a run that has trained to its full budget."""
+    try:
+        return json.loads((Path(run_dir) / "status.json").read_text())["status"] == "complete"
+    except (OSError, ValueError, KeyError):
+        return False
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, str]]:

@@ -19,7 +19,7 @@ from typing import Any, Optional
 import numpy as np
 
 from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config
-from qshaping.methods import HEURISTIC_DIR, PROGRAM, shaping_event
+from qshaping.methods import shaping_event, store_program
 from qshaping.run import Trainer, atomic_write_text
 
 
@@ -74,8 +74,7 @@ def verify(task: str, code: str, *, explore_steps: int = 2_000, episodes: int = 
                     eval=EvalConfig(every=explore_steps, episodes=episodes), shaping=sc)
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer.create(cfg, Path(run_dir) if run_dir else Path(tmp) / "verify")
-        (tr.run_dir / HEURISTIC_DIR).mkdir(exist_ok=True)
-        atomic_write_text(tr.run_dir / HEURISTIC_DIR / PROGRAM, code)
+        store_program(tr.run_dir, code)
         while tr.t < explore_steps:
             tr.step()
         before = tr.evaluate()

@@ -14,7 +14,6 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from qshaping.agents.networks import StackedMLP, select_members, soft_update
