@@ -37,7 +37,8 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
     if qs:
         shaping = ShapingConfig(at=tuple(args.shape_at), q_mode=args.variant, q_target=args.q_target,
                                 anneal_steps=args.anneal_steps, q_steps=args.q_steps, policy_steps=args.policy_steps,
-                                sync_targets=not args.no_sync)
+                                sync_targets=not args.no_sync, actor_hold=args.actor_hold,
+                                q_shaping=not args.no_q_shaping)
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                     population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts),
@@ -71,6 +72,9 @@ def main() -> None:
     ap.add_argument("--q-steps", type=int, default=1_000)
     ap.add_argument("--policy-steps", type=int, default=1_000)
     ap.add_argument("--no-sync", action="store_true", help="do not copy shaped nets into the targets")
+    ap.add_argument("--actor-hold", type=int, default=ShapingConfig().actor_hold,
+                    help="updates after shaping that move the critics only")
+    ap.add_argument("--no-q-shaping", action="store_true", help="ablation: policy shaping only")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
@@ -82,7 +86,8 @@ def main() -> None:
     out = Path(args.out or f"benchmarks/results/se-{args.task}")
     out.mkdir(parents=True, exist_ok=True)
     print(f"{args.task}: {args.steps} steps, K={args.seeds} reported agents, Q-shaping P={args.population}, "
-          f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync}",
+          f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
+          f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping}",
           flush=True)
     curves = {m: run_curves(run_method(m, args, out)) for m in args.methods}
     means = {m: mean_curve(c) for m, c in curves.items()}

@@ -27,10 +27,12 @@ from qshaping.run import Trainer, read_metrics
 from qshaping.tasks import get_task
 
 
-def run_ours(task: str, steps: int, seeds: int, learning_starts: int, eval_every: int) -> np.ndarray:
+def run_ours(task: str, steps: int, seeds: int, learning_starts: int, eval_every: int,
+             hidden_matmul: str = "float32") -> np.ndarray:
     """Eval returns of our TD3, shape (seeds, n_evals)."""
     cfg = RunConfig(task=task, steps=steps, seed=0, population=seeds,
-                    td3=TD3Config(learning_starts=learning_starts, scale_observations=False),
+                    td3=TD3Config(learning_starts=learning_starts, scale_observations=False,
+                                  hidden_matmul=hidden_matmul),
                     eval=EvalConfig(every=eval_every, episodes=10))
     with tempfile.TemporaryDirectory() as d:
         Trainer.create(cfg, Path(d) / "run").train(progress=False)
@@ -76,14 +78,17 @@ def main() -> None:
     ap.add_argument("--learning-starts", type=int, default=2_000)
     ap.add_argument("--eval-every", type=int, default=2_000)
     ap.add_argument("--only", choices=["ours", "sb3"], default=None, help="run one side (to split over processes)")
+    ap.add_argument("--hidden-matmul", choices=TD3Config.MATMUL_DTYPES, default="float32",
+                    help="our hidden-to-hidden matmul dtype")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(f"{args.task}: {args.steps} steps, {args.seeds} seeds, warm-up {args.learning_starts}, "
-          f"eval every {args.eval_every} (10 episodes)", flush=True)
+          f"eval every {args.eval_every} (10 episodes), ours with {args.hidden_matmul} hidden matmuls", flush=True)
     results = {}
     if args.only in (None, "ours"):
         t0 = time.time()
-        results["ours"] = run_ours(args.task, args.steps, args.seeds, args.learning_starts, args.eval_every)
+        results["ours"] = run_ours(args.task, args.steps, args.seeds, args.learning_starts, args.eval_every,
+                                   args.hidden_matmul)
         print(f"ours done in {time.time() - t0:.0f} s: curves {np.round(results['ours'], 1).tolist()}", flush=True)
     if args.only in (None, "sb3"):
         t0 = time.time()

@@ -1,7 +1,8 @@
 """Training throughput, measured side by side in one process.
 
 1. our single-agent TD3 vs stable-baselines3 TD3 with the same sizes (256-256, batch 256, one update per
-   env step), env-steps/s after warm-up;
+   env step), env-steps/s after warm-up; ours with fp32 matmuls (the reference) and with bfloat16
+   hidden-to-hidden matmuls (``TD3Config(hidden_matmul="bfloat16")``, for CPUs with AMX / AVX512-BF16);
 2. a population of P=10 (stacked weights) vs 10 single agents trained one after another, agent-steps/s.
 
 Usage: python benchmarks/throughput.py [--task Hopper-v5] [--steps 1000] [--threads 1]
@@ -21,10 +22,10 @@ from qshaping.config import EvalConfig, RunConfig, TD3Config
 from qshaping.run import Trainer
 
 
-def ours(task: str, population: int, warmup: int, steps: int, seed: int) -> float:
+def ours(task: str, population: int, warmup: int, steps: int, seed: int, hidden_matmul: str = "float32") -> float:
     """Agent-steps/s of our trainer over ``steps`` training steps (after ``warmup`` random steps)."""
     cfg = RunConfig(task=task, steps=warmup + steps + 1, seed=seed, population=population,
-                    td3=TD3Config(learning_starts=warmup), eval=EvalConfig(every=10**9))
+                    td3=TD3Config(learning_starts=warmup, hidden_matmul=hidden_matmul), eval=EvalConfig(every=10**9))
     with tempfile.TemporaryDirectory() as d:
         tr = Trainer.create(cfg, Path(d) / "run")
         while tr.t <= warmup:
@@ -79,7 +80,10 @@ def main() -> None:
     print(f"ours TD3, 1 agent:           {ours_1:7.1f} env-steps/s")
     sb3_1 = sb3(args.task, args.warmup, args.steps, 0)
     print(f"stable-baselines3 TD3:       {sb3_1:7.1f} env-steps/s")
+    bf16_1 = ours(args.task, 1, args.warmup, args.steps, 0, "bfloat16")
+    print(f"ours TD3, 1 agent, bf16 hidden matmuls: {bf16_1:7.1f} env-steps/s")
     print(f"ratio ours / SB3:            {ours_1 / sb3_1:7.2f}x   (aim >= 1.3x)")
+    print(f"ratio ours bf16 / SB3:       {bf16_1 / sb3_1:7.2f}x   (aim >= 1.3x)")
 
     P = args.population
     pop = ours(args.task, P, args.warmup, args.steps, 0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 import numpy as np
+import torch
 import pytest
 from conftest import Crash, crash_training, tiny_config
 
@@ -127,3 +128,24 @@ def test_resume_during_annealing_with_advantage_targets(tmp_path):
     crash_training(create(cfg, tmp_path / "crashed"), 333)
     Trainer.resume(tmp_path / "crashed", events_for).train()
     assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
+
+
+def test_actor_hold_moves_only_the_critics_after_shaping(tmp_path):
+    """For ``actor_hold`` updates after a shaping phase the actor stays exactly the shaped one; then it learns."""
+    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=100, n_states=300,
+                       actor_hold=60)
+    cfg = qs_config(shaping=sc, selection=None, steps=300, population=2)
+    tr = create(cfg, tmp_path / "h")
+    crash_training(tr, 201)  # through the shaping phase at 200 and one update after it
+    assert [e["event"] for e in event_log(tmp_path / "h")] == ["shaping0"]
+    actor = [p.detach().clone() for p in tr.agent.actor.parameters()]
+    critic = [p.detach().clone() for p in tr.agent.q1.parameters()]
+    while tr.t < 260:
+        tr.step()
+        assert tr.actor_held()
+        assert all(torch.equal(a, b) for a, b in zip(actor, tr.agent.actor.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic, tr.agent.q1.parameters()))
+    while tr.t < 264:
+        tr.step()
+    assert not tr.actor_held()
+    assert not all(torch.equal(a, b) for a, b in zip(actor, tr.agent.actor.parameters()))

@@ -45,6 +45,11 @@ class TD3Config:
     # Scale observations to [-1, 1] by the task's finite observation bounds (see docs/DEVIATIONS.md).
     scale_observations: bool = True
     fused_adam: bool = True
+    # dtype of the hidden-to-hidden matmuls: "float32" (reference) or "bfloat16" (faster on CPUs with AMX /
+    # AVX512-BF16; input and output layers, weights, gradients and Adam stay fp32). See docs/DEVIATIONS.md.
+    hidden_matmul: str = "float32"
+
+    MATMUL_DTYPES = ("float32", "bfloat16")
 
     def __post_init__(self) -> None:
         _require(len(self.hidden) >= 1 and all(int(h) > 0 for h in self.hidden),
@@ -62,6 +67,8 @@ class TD3Config:
         _require(self.policy_delay >= 1, f"td3.policy_delay must be >= 1, got {self.policy_delay}")
         _require(self.buffer_size >= 1, f"td3.buffer_size must be >= 1, got {self.buffer_size}")
         _require(self.learning_starts >= 0, f"td3.learning_starts must be >= 0, got {self.learning_starts}")
+        _require(self.hidden_matmul in self.MATMUL_DTYPES,
+                 f"td3.hidden_matmul must be one of {self.MATMUL_DTYPES}, got {self.hidden_matmul!r}")
 
     @staticmethod
     def ddpg(**overrides: Any) -> "TD3Config":
@@ -103,6 +110,7 @@ class ShapingConfig:
     batch_size: int = 256  # heuristic triples per gradient step
     sync_targets: bool = True  # copy shaped networks into the target networks after shaping
     anneal_steps: int = 10_000  # keep Eq. 1/Eq. 2 in the TD losses afterwards, weight decaying 1 -> 0 over this
+    actor_hold: int = 0  # after a shaping phase, this many TD3 updates move the critics only (actor held still)
     n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
     retries: int = 2  # provider retries with error feedback
     samples: int = 1  # programs requested from the provider; the first that passes the contract is used
@@ -116,7 +124,7 @@ class ShapingConfig:
         _require(self.q_mode in self.Q_MODES, f"shaping.q_mode must be one of {self.Q_MODES}, got {self.q_mode!r}")
         _require(self.q_target in self.Q_TARGETS,
                  f"shaping.q_target must be one of {self.Q_TARGETS}, got {self.q_target!r}")
-        for name in ("q_steps", "policy_steps", "anneal_steps", "retries"):
+        for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries"):
             _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("batch_size", "n_states", "samples"):
             _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")

@@ -67,9 +67,11 @@ class PopulationTD3(nn.Module):
         self.n_members = len(init_generators)
         P, h = self.n_members, list(cfg.hidden)
         self.obs_scaler = ObsScaler(obs_low, obs_high, enabled=cfg.scale_observations)
-        self.actor = StackedMLP(P, [obs_dim, *h, act_dim], init_generators, tanh_output=True)
-        self.q1 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators)
-        self.q2 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators) if cfg.twin_critics else None
+        dt = getattr(torch, cfg.hidden_matmul)
+        self.actor = StackedMLP(P, [obs_dim, *h, act_dim], init_generators, tanh_output=True, hidden_dtype=dt)
+        self.q1 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators, hidden_dtype=dt)
+        self.q2 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators, hidden_dtype=dt) \
+            if cfg.twin_critics else None
         self.actor_target = copy.deepcopy(self.actor)
         self.q1_target = copy.deepcopy(self.q1)
         self.q2_target = copy.deepcopy(self.q2) if cfg.twin_critics else None
@@ -142,11 +144,14 @@ class PopulationTD3(nn.Module):
 
     def update(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator],
                critic_extra: Optional[Callable[[], torch.Tensor]] = None,
-               actor_extra: Optional[Callable[[], torch.Tensor]] = None) -> dict[str, np.ndarray]:
+               actor_extra: Optional[Callable[[], torch.Tensor]] = None,
+               train_actor: bool = True) -> dict[str, np.ndarray]:
         """One TD3 gradient step for every member; the actor and targets move every ``policy_delay`` steps.
 
         ``critic_extra``/``actor_extra`` return extra per-member losses (P,) added to the TD3 losses
-        (used to keep shaping terms in the loss for a while after a shaping phase).
+        (used to keep shaping terms in the loss for a while after a shaping phase). ``train_actor=False``
+        holds the actor still (the critics and all targets still move): the critics then evaluate the
+        current policy by TD alone.
         """
         cfg = self.cfg
         critic_loss, q1 = self.critic_loss(batch, noise_generators)
@@ -157,13 +162,14 @@ class PopulationTD3(nn.Module):
         self.n_updates += 1
         out = {"critic_loss": critic_loss.detach().numpy(), "q1_mean": q1.detach().mean(dim=1).numpy()}
         if self.n_updates % cfg.policy_delay == 0:
-            actor_loss = self.actor_loss(batch["obs"])
-            total = actor_loss if actor_extra is None else actor_loss + actor_extra()
-            self.actor_opt.zero_grad(set_to_none=True)
-            total.sum().backward()
-            self.actor_opt.step()
+            if train_actor:
+                actor_loss = self.actor_loss(batch["obs"])
+                total = actor_loss if actor_extra is None else actor_loss + actor_extra()
+                self.actor_opt.zero_grad(set_to_none=True)
+                total.sum().backward()
+                self.actor_opt.step()
+                out["actor_loss"] = actor_loss.detach().numpy()
             self.update_targets()
-            out["actor_loss"] = actor_loss.detach().numpy()
         return out
 
     def sync_targets(self) -> None:

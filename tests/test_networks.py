@@ -1,0 +1,56 @@
+"""Stacked networks: bfloat16 hidden matmuls stay close to fp32 and keep fp32 weights and gradients."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from qshaping.agents.td3 import PopulationTD3
+from qshaping.config import ConfigError, TD3Config
+
+
+def agents(P: int = 2, obs: int = 5, act: int = 2):
+    out = {}
+    for dt in TD3Config.MATMUL_DTYPES:
+        gens = [torch.Generator().manual_seed(i) for i in range(P)]
+        out[dt] = PopulationTD3(TD3Config(hidden=(64, 64), hidden_matmul=dt), obs, act, gens,
+                                -np.ones(obs), np.ones(obs))
+    return out
+
+
+def test_bfloat16_hidden_matmuls_match_fp32_closely():
+    a = agents()
+    s = torch.randn(2, 128, 5)
+    act = a["float32"].policy(s)
+    ref_q = a["float32"].q_values(s, act)[0]
+    q = a["bfloat16"].q_values(s, act)[0]
+    assert q.dtype == torch.float32 and a["bfloat16"].policy(s).dtype == torch.float32
+    assert not torch.equal(q, ref_q)  # the bf16 path really runs
+    assert torch.allclose(q, ref_q, atol=0.02 * float(ref_q.detach().abs().max()))
+    assert torch.allclose(a["bfloat16"].policy(s), act, atol=0.02)
+
+
+def test_bfloat16_keeps_fp32_weights_and_fits_as_well_as_fp32():
+    a = agents()
+    assert all(p.dtype == torch.float32 for p in a["bfloat16"].parameters())
+    assert [la.compute_dtype for la in a["bfloat16"].q1.layers] == [torch.float32, torch.bfloat16, torch.float32]
+    g = torch.Generator().manual_seed(0)
+    batch = {"obs": torch.rand(2, 64, 5, generator=g), "actions": torch.rand(2, 64, 2, generator=g) * 2 - 1,
+             "rewards": torch.rand(2, 64, generator=g), "next_obs": torch.rand(2, 64, 5, generator=g),
+             "terminated": torch.ones(2, 64)}  # terminal: the TD target is the reward itself
+    losses = {}
+    for dt, agent in a.items():
+        gens = [torch.Generator().manual_seed(9 + i) for i in range(2)]
+        first = agent.update(batch, gens)["critic_loss"]
+        for _ in range(300):
+            last = agent.update(batch, gens)["critic_loss"]
+        losses[dt] = (first, last)
+    (f32_first, f32_last), (bf_first, bf_last) = losses["float32"], losses["bfloat16"]
+    assert np.all(bf_last < 0.2 * bf_first) and np.all(f32_last < 0.2 * f32_first)
+    assert np.all(bf_last < 1.5 * f32_last + 1e-3)
+
+
+def test_unknown_matmul_dtype_is_refused():
+    with pytest.raises(ConfigError, match="hidden_matmul"):
+        TD3Config(hidden_matmul="float16")
