@@ -6,10 +6,13 @@ mean learning curve and the four numbers: first hit / sustained, in per-agent st
 reported agent (every member's steps counted, the dropped ones too). The peak is the best mean-curve
 evaluation of any method in the comparison (the paper uses the best baseline; on tasks where TD3 never
 leaves a do-nothing optimum, e.g. MountainCarContinuous, that would make the threshold trivial).
+The evaluation at a shaping step is taken before shaping; the rows ``qshaping@after`` use the evaluation
+right after shaping at that step instead (shaping uses no env steps).
 
 Usage (each run in its own run folder under --out, resumable):
-  python benchmarks/sample_efficiency.py --task Pendulum-v1 --steps 20000 --seeds 2 [--population 4 --keep 2]
-      [--variant mixed|sequential] [--anneal-steps N] [--q-target literal|advantage] [--methods td3 qshaping]
+  python benchmarks/sample_efficiency.py --task Pendulum-v1 --steps 20000 --seeds 2 [--population 4]
+      [--variant mixed|sequential] [--anneal-steps N] [--actor-hold N] [--q-target literal|advantage]
+      [--no-q-shaping] [--methods td3 qshaping]
 """
 
 from __future__ import annotations
@@ -89,21 +92,27 @@ def main() -> None:
           f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
           f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping}",
           flush=True)
-    curves = {m: run_curves(run_method(m, args, out)) for m in args.methods}
+    dirs = {m: run_method(m, args, out) for m in args.methods}
+    curves = {m: run_curves(d) for m, d in dirs.items()}
     means = {m: mean_curve(c) for m, c in curves.items()}
     peak = max(float(np.max(y)) for _, y in means.values())
     floor = min(float(np.min(y)) for _, y in means.values())
     thr = threshold(peak, floor)
+    # The same runs, with the evaluation at each shaping step taken right after shaping instead of before
+    # (same env steps; the threshold stays the one above).
+    for m in [m for m in args.methods if m != "td3"]:
+        curves[f"{m}@after"] = run_curves(dirs[m], after_shaping=True)
+        means[f"{m}@after"] = mean_curve(curves[f"{m}@after"])
     print(f"peak {peak:.1f}, floor {floor:.1f}, 80% threshold {thr:.1f}")
     for m, (x, y) in means.items():
-        print(f"{m:9s} curve: " + " ".join(f"{int(a)}:{b:.0f}" for a, b in zip(x, y)))
-    print(f"{'method':9s} {'first/agent':>12s} {'sustained/agent':>16s} {'first/cost':>11s} {'sustained/cost':>15s}")
+        print(f"{m:16s} curve: " + " ".join(f"{int(a)}:{b:.0f}" for a, b in zip(x, y)))
+    print(f"{'method':16s} {'first/agent':>12s} {'sustained/agent':>16s} {'first/cost':>11s} {'sustained/cost':>15s}")
     res = {}
     for m, c in curves.items():
         r = steps_to_threshold(c, thr)
         res[m] = r
         f = lambda v: "never" if v is None else f"{int(v)}"  # noqa: E731
-        print(f"{m:9s} {f(r['first_steps']):>12s} {f(r['sustained_steps']):>16s} {f(r['first_cost']):>11s} "
+        print(f"{m:16s} {f(r['first_steps']):>12s} {f(r['sustained_steps']):>16s} {f(r['first_cost']):>11s} "
               f"{f(r['sustained_cost']):>15s}")
     (out / "summary.json").write_text(json.dumps({"threshold": thr, "peak": peak, "floor": floor, "results": res,
                                                   "args": vars(args)}, indent=2) + "\n")

@@ -149,3 +149,17 @@ def test_actor_hold_moves_only_the_critics_after_shaping(tmp_path):
         tr.step()
     assert not tr.actor_held()
     assert not all(torch.equal(a, b) for a, b in zip(actor, tr.agent.actor.parameters()))
+
+
+def test_curves_after_shaping_use_the_shaping_evaluation(full_run):
+    from qshaping.experiments.metrics import run_curves
+
+    shaping = event_log(full_run)[0]
+    before = {c.member: c for c in run_curves(full_run, final_only=False)}
+    after = {c.member: c for c in run_curves(full_run, final_only=False, after_shaping=True)}
+    for i, m in enumerate(shaping["members"]):
+        k = int(np.flatnonzero(before[m].steps == 200)[0])
+        assert after[m].returns[k] == pytest.approx(shaping["eval_after"][i])
+        others = np.arange(len(before[m].returns)) != k
+        assert np.array_equal(after[m].returns[others], before[m].returns[others])
+        assert np.array_equal(after[m].cost, before[m].cost)  # same env steps

@@ -10,6 +10,10 @@ in by the caller. Returns may be negative (Pendulum): the threshold is then plac
 seen (``floor``) and the peak, ``floor + frac * (peak - floor)``, which equals ``frac * peak`` when the
 floor is 0.
 
+An evaluation at a shaping step is taken before that phase (metrics.csv); the shaping event also evaluates
+every member right after it (events.jsonl). Shaping uses no env steps, so the agent after shaping at step
+``t`` is an agent of ``t`` env steps: ``run_curves(..., after_shaping=True)`` uses that evaluation at ``t``.
+
 Two x-axes: per-agent steps (the paper's) and env steps *per reported agent*: all env steps the run used,
 dropped members included, divided by the number of members reported at the end. A population of 20 that
 keeps 10 after 15k steps costs ``t + 15k`` per reported agent at step ``t``; plain TD3 costs ``t``.
@@ -38,11 +42,38 @@ class Curve:
     success: Optional[np.ndarray]
 
 
-def run_curves(run_dir: Path, final_only: bool = True) -> list[Curve]:
-    """The curves of a run's members; with ``final_only`` only members alive at the end (the reported ones)."""
+def shaping_evaluations(run_dir: Path) -> dict[tuple[int, int], tuple[float, Optional[float]]]:
+    """{(step, member): (return, success)} of the evaluations right after each shaping phase (events.jsonl)."""
+    from qshaping.methods import event_log
+
+    out: dict[tuple[int, int], tuple[float, Optional[float]]] = {}
+    for e in event_log(run_dir):
+        if e.get("eval_after") is None:
+            continue
+        succ = e.get("success_after") or [None] * len(e["members"])
+        for m, ret, sr in zip(e["members"], e["eval_after"], succ):
+            out[(int(e["step"]), int(m))] = (float(ret), sr)
+    return out
+
+
+def run_curves(run_dir: Path, final_only: bool = True, after_shaping: bool = False) -> list[Curve]:
+    """The curves of a run's members; with ``final_only`` only members alive at the end (the reported ones).
+
+    ``after_shaping``: at a shaping step, the evaluation right after shaping replaces the one before it.
+    """
     rows = read_metrics(run_dir)
     if not rows:
         return []
+    if after_shaping:
+        shaped = shaping_evaluations(run_dir)
+        rows = [dict(r) for r in rows]
+        for r in rows:
+            key = (int(r["step"]), int(r["member"]))
+            if key in shaped:
+                ret, sr = shaped[key]
+                r["return_mean"] = ret
+                if sr is not None:
+                    r["success_rate"] = sr
     last = max(int(r["step"]) for r in rows)
     final = sorted({int(r["member"]) for r in rows if int(r["step"]) == last})
     by: dict[int, list[dict]] = defaultdict(list)

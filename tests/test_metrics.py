@@ -1,0 +1,31 @@
+"""Sample-efficiency metrics: threshold, first and sustained hits, both accountings."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qshaping.experiments.metrics import Curve, first_hit, steps_to_threshold, sustained_hit, threshold
+
+
+def test_threshold_between_floor_and_peak():
+    assert threshold(100.0) == 80.0
+    assert threshold(-100.0, floor=-1100.0) == -300.0
+
+
+def test_first_and_sustained_hits():
+    x = np.array([1, 2, 3, 4, 5])
+    collapse = np.array([0, 90, 10, 85, 95])  # hits at 2, falls back, holds from 4
+    assert first_hit(x, collapse, 80) == 2 and sustained_hit(x, collapse, 80) == 4
+    assert first_hit(x, np.zeros(5), 80) is None and sustained_hit(x, np.zeros(5), 80) is None
+    assert sustained_hit(x, np.array([0, 90, 90, 90, 10]), 80) is None  # below at the end: never sustained
+    assert sustained_hit(x, np.full(5, 90), 80) == 1
+
+
+def test_steps_to_threshold_uses_the_mean_curve_and_both_axes():
+    steps = np.array([5_000, 10_000, 15_000, 20_000])
+    cost = steps + np.array([5_000, 10_000, 15_000, 15_000])  # a population of 2 keeping 1 at 15k
+    a = Curve(0, steps, cost, np.array([0.0, 100, 100, 100]), None)
+    b = Curve(1, steps, cost, np.array([0.0, 40, 100, 100]), None)  # mean: 0, 70, 100, 100
+    r = steps_to_threshold([a, b], 80.0)
+    assert (r["first_steps"], r["sustained_steps"]) == (15_000, 15_000)
+    assert (r["first_cost"], r["sustained_cost"]) == (30_000, 30_000)
