@@ -17,7 +17,8 @@ from qshaping.shaping import phases
 
 
 def qs_config(**over):
-    shaping = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=100, n_states=300)
+    shaping = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=100, n_states=300,
+                            actor_hold=50)
     base = dict(method="qshaping", population=4, steps=600, shaping=shaping, selection=SelectionConfig(at=400, keep=2))
     base.update(over)
     return tiny_config(**base)
@@ -121,7 +122,7 @@ def test_ablated_phases_leave_the_networks_alone(tmp_path):
 def test_resume_during_annealing_with_advantage_targets(tmp_path):
     """Advantage targets depend on the pre-shaping critic: annealing after a resume must reuse them."""
     sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=300, n_states=300,
-                       q_target="advantage")
+                       q_target="advantage", anneal_q=True, actor_hold=50)
     cfg = qs_config(shaping=sc)
     create(cfg, tmp_path / "full").train()
     # inside the annealing window, before selection rebuilds the annealer anyway

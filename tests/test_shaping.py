@@ -88,11 +88,14 @@ def test_mixed_mode_uses_the_td_loss():
 
 
 def test_annealed_weight_decays_to_zero():
-    a = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100), start=1000)
+    a = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100, anneal_q=True), start=1000)
     assert a.weight(1000) == 1.0 and a.weight(1050) == 0.5 and a.weight(1100) == 0.0
     assert a.extras(1200, gens()) == (None, None)
     critic, actor = a.extras(1010, gens())
     assert critic().shape == (P,) and actor().shape == (P,)
+    policy_only = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100, anneal_q=False), 1000)
+    critic, actor = policy_only.extras(1010, gens())
+    assert critic is None and actor().shape == (P,)
 
 
 def test_ranking_success_first_then_return():

@@ -110,7 +110,8 @@ class ShapingConfig:
     batch_size: int = 256  # heuristic triples per gradient step
     sync_targets: bool = True  # copy shaped networks into the target networks after shaping
     anneal_steps: int = 10_000  # keep Eq. 1/Eq. 2 in the TD losses afterwards, weight decaying 1 -> 0 over this
-    actor_hold: int = 0  # after a shaping phase, this many TD3 updates move the critics only (actor held still)
+    anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
+    actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
     retries: int = 2  # provider retries with error feedback
     samples: int = 1  # programs requested from the provider; the first that passes the contract is used

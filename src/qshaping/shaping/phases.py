@@ -151,7 +151,7 @@ class AnnealedShaping:
         if w <= 0:
             return None, None
         c = self.cfg
-        critic = (lambda: w * c.q_weight * self.losses.q_loss(generators)) if c.q_shaping else None
+        critic = (lambda: w * c.q_weight * self.losses.q_loss(generators)) if c.q_shaping and c.anneal_q else None
         actor = (lambda: w * self.losses.policy_loss(generators)) if c.policy_shaping else None
         return critic, actor
 
