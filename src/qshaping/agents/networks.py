@@ -66,7 +66,7 @@ class StackedMLP(nn.Module):
         for i, layer in enumerate(self.layers):
             x = layer(x)
             if i < len(self.layers) - 1:
-                x = torch.relu(x)
+                x = torch.relu_(x)  # in place: baddbmm's backward needs its inputs, not its output
         return torch.tanh(x) if self.tanh_output else x
 
 
