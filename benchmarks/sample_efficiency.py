@@ -41,7 +41,8 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
         shaping = ShapingConfig(at=tuple(args.shape_at), q_mode=args.variant, q_target=args.q_target,
                                 anneal_steps=args.anneal_steps, q_steps=args.q_steps, policy_steps=args.policy_steps,
                                 sync_targets=not args.no_sync, actor_hold=args.actor_hold,
-                                q_shaping=not args.no_q_shaping, anneal_q=args.anneal_q)
+                                q_shaping=not args.no_q_shaping, anneal_q=args.anneal_q,
+                                anneal_q_balance=args.anneal_q_balance)
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                     population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts),
@@ -79,6 +80,8 @@ def main() -> None:
                     help="updates after shaping that move the critics only")
     ap.add_argument("--no-q-shaping", action="store_true", help="ablation: policy shaping only")
     ap.add_argument("--anneal-q", action="store_true", help="annealing keeps Eq. 1 in the critic loss too")
+    ap.add_argument("--anneal-q-balance", type=float, default=ShapingConfig().anneal_q_balance,
+                    help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC balance; 0: off)")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
@@ -91,7 +94,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     print(f"{args.task}: {args.steps} steps, K={args.seeds} reported agents, Q-shaping P={args.population}, "
           f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
-          f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping} anneal_q={args.anneal_q}",
+          f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping} anneal_q={args.anneal_q} "
+          f"anneal_q_balance={args.anneal_q_balance}",
           flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     curves = {m: run_curves(d) for m, d in dirs.items()}

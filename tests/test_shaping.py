@@ -115,3 +115,18 @@ def test_members_can_be_read_written_copied_and_dropped():
     assert ag.policy(s).shape == (3, 4, ACT)
     ag.update({"obs": s, "actions": torch.zeros(3, 4, ACT), "rewards": torch.zeros(3, 4), "next_obs": s,
                "terminated": torch.zeros(3, 4)}, [torch.Generator().manual_seed(i) for i in range(3)])
+
+
+def test_q_balance_scales_eq2_by_the_critics_q_scale():
+    """TD3+BC's balance: the annealed Eq. 2 is multiplied by mean|Q1(s, mu(s))| / alpha on its good states."""
+    from qshaping.shaping.phases import ShapingLosses
+
+    ag, tr = agent(), toy_triples()
+    losses = ShapingLosses(ag, tr, ShapingConfig(batch_size=16))
+    plain = losses.policy_loss([np.random.default_rng(5 + i) for i in range(P)])
+    balanced = losses.policy_loss([np.random.default_rng(5 + i) for i in range(P)], q_balance=2.5)
+    rows = np.stack([np.random.default_rng(5 + i).integers(0, len(tr.good_s), 16) for i in range(P)])
+    gs = torch.from_numpy(tr.good_s[rows])
+    with torch.no_grad():
+        scale = ag.q_values(gs, ag.policy(gs))[0].abs().mean(dim=1) / 2.5
+    assert torch.allclose(balanced, plain * scale)

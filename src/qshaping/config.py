@@ -110,6 +110,9 @@ class ShapingConfig:
     batch_size: int = 256  # heuristic triples per gradient step
     sync_targets: bool = True  # copy shaped networks into the target networks after shaping
     anneal_steps: int = 10_000  # keep Eq. 1/Eq. 2 in the TD losses afterwards, weight decaying 1 -> 0 over this
+    # > 0: the annealed Eq. 2 is scaled by mean|Q(s, mu(s))| / anneal_q_balance (TD3+BC's alpha; 2.5 there),
+    # so it keeps its weight against the DPG loss on tasks with large Q values; 0: unscaled
+    anneal_q_balance: float = 0.0
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
@@ -129,7 +132,7 @@ class ShapingConfig:
             _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("batch_size", "n_states", "samples"):
             _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("q_weight", "lambda1", "lambda2", "bad_margin"):
+        for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
 

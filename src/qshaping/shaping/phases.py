@@ -79,8 +79,13 @@ class ShapingLosses:
         q = torch.from_numpy(np.take_along_axis(self.all_q, idx, axis=1))
         return q_shaping_loss(self.agent, s, a, q)
 
-    def policy_loss(self, generators: Sequence[np.random.Generator]) -> torch.Tensor:
-        """Eq. 2 (clipped push-away) on one minibatch of good and one of bad triples per member: (P,)."""
+    def policy_loss(self, generators: Sequence[np.random.Generator], q_balance: float = 0.0) -> torch.Tensor:
+        """Eq. 2 (clipped push-away) on one minibatch of good and one of bad triples per member: (P,).
+
+        ``q_balance`` = alpha > 0 scales the loss by ``mean |Q1(s, mu(s))| / alpha`` on the good states
+        (detached), TD3+BC's balance (Fujimoto & Gu 2021): next to the DPG loss ``-Q`` it then weighs the
+        same whatever the task's Q scale.
+        """
         t, B = self.triples, self.cfg.batch_size
         gs, ga = _batch([t.good_s, t.good_a], _rows(len(t.good_s), B, generators))
         if len(t.bad_s):
@@ -89,7 +94,12 @@ class ShapingLosses:
             bs = torch.zeros(self.agent.n_members, 0, t.good_s.shape[1])
             ba = torch.zeros(self.agent.n_members, 0, t.good_a.shape[1])
         c = self.cfg
-        return policy_shaping_loss(self.agent, gs, ga, bs, ba, c.lambda1, c.lambda2, c.bad_margin)
+        loss = policy_shaping_loss(self.agent, gs, ga, bs, ba, c.lambda1, c.lambda2, c.bad_margin)
+        if q_balance > 0:
+            with torch.no_grad():
+                scale = self.agent.q_values(gs, self.agent.policy(gs))[0].abs().mean(dim=1) / q_balance
+            loss = loss * scale
+        return loss
 
 
 def shape(agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, generators: Sequence[np.random.Generator],
@@ -152,7 +162,7 @@ class AnnealedShaping:
             return None, None
         c = self.cfg
         critic = (lambda: w * c.q_weight * self.losses.q_loss(generators)) if c.q_shaping and c.anneal_q else None
-        actor = (lambda: w * self.losses.policy_loss(generators)) if c.policy_shaping else None
+        actor = (lambda: w * self.losses.policy_loss(generators, c.anneal_q_balance)) if c.policy_shaping else None
         return critic, actor
 
 
