@@ -104,6 +104,11 @@ def test_cli_ablation_flags_build_the_right_config():
     assert cfg.shaping.q_shaping and cfg.shaping.policy_shaping
     cfg = cli.config_from_args(p.parse_args(base + ["--no-q-shaping", "--no-policy-shaping", "--no-selection"]))
     assert (cfg.shaping.q_shaping, cfg.shaping.policy_shaping, cfg.selection) == (False, False, None)
+    cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q", "--anneal-q-balance", "2.5",
+                                                    "--shape-at", "5000", "7500"]))
+    assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q, cfg.shaping.anneal_q_balance) == (0, True, 2.5)
+    assert cfg.shaping.at == (5000, 7500)
+    assert cli.config_from_args(p.parse_args(base)).shaping.actor_hold == ShapingConfig().actor_hold
     td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100"]))
     assert td3.method == "td3" and td3.shaping is None and td3.selection.keep == 2
 

@@ -72,6 +72,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--anneal-steps", type=int, default=None)
     g.add_argument("--anneal-q", action="store_true", default=None,
                    help="annealing keeps Eq. 1 in the critic loss too (default: Eq. 2 only)")
+    g.add_argument("--anneal-q-balance", type=float, default=None, metavar="ALPHA",
+                   help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC's balance, 2.5 there; default off)")
     g.add_argument("--actor-hold", type=int, default=None,
                    help="updates after each shaping phase that train the critics only (actor held)")
     g.add_argument("--lambda1", type=float, default=None)
@@ -99,7 +101,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         over = {"heuristic": args.heuristic, "at": tuple(args.shape_at) if args.shape_at else None,
                 "q_steps": args.q_steps, "policy_steps": args.policy_steps, "q_mode": args.q_mode,
                 "q_target": args.q_target, "anneal_steps": args.anneal_steps,
-                "actor_hold": args.actor_hold, "anneal_q": args.anneal_q, "lambda1": args.lambda1,
+                "actor_hold": args.actor_hold, "anneal_q": args.anneal_q,
+                "anneal_q_balance": args.anneal_q_balance, "lambda1": args.lambda1,
                 "lambda2": args.lambda2}
         shaping = ShapingConfig(**{k: v for k, v in over.items() if v is not None},
                                 q_shaping=not args.no_q_shaping, policy_shaping=not args.no_policy_shaping)
