@@ -18,6 +18,7 @@ Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/imitation_drift.py --task d
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -53,8 +54,8 @@ def rollout(env, scaler: ActionScaler, policy, controller, seed: int, max_steps:
 
 
 def merge(a: Triples, b: Triples) -> Triples:
-    return Triples(*(np.concatenate([x, y]) for x, y in zip(
-        (a.good_s, a.good_a, a.good_q, a.bad_s, a.bad_a, a.bad_q), (b.good_s, b.good_a, b.good_q, b.bad_s, b.bad_a, b.bad_q))))
+    """The union of two triple sets (DAgger's aggregated data set)."""
+    return Triples(*(np.concatenate([getattr(a, f.name), getattr(b, f.name)]) for f in dataclasses.fields(Triples)))
 
 
 def main() -> None:
@@ -73,7 +74,9 @@ def main() -> None:
     scaler = ActionScaler(env.action_space.low, env.action_space.high)
     code, mod = load_library_program(args.task), load_module(args.task)
     rng = np.random.default_rng(args.seed)
-    controller = lambda o: scaler.to_unit(mod.heuristic(o[None].astype(np.float64), rng)["good_actions"][0])  # noqa: E731
+
+    def controller(o: np.ndarray) -> np.ndarray:
+        return scaler.to_unit(mod.heuristic(o[None].astype(np.float64), rng)["good_actions"][0])
 
     states, obs = [], env.reset(seed=args.seed)[0]
     for _ in range(args.random_steps):

@@ -109,7 +109,7 @@ class ShapingConfig:
     bad_margin: float = 0.5  # Eq. 2's push-away term is clipped at this distance (in [-1, 1] action units)
     batch_size: int = 256  # heuristic triples per gradient step
     sync_targets: bool = True  # copy shaped networks into the target networks after shaping
-    anneal_steps: int = 10_000  # keep Eq. 1/Eq. 2 in the TD losses afterwards, weight decaying 1 -> 0 over this
+    anneal_steps: int = 10_000  # keep Eq. 2 (and Eq. 1 if anneal_q) in the TD losses, weight 1 -> 0 over this
     # > 0: the annealed Eq. 2 is scaled by mean|Q(s, mu(s))| / anneal_q_balance (TD3+BC's alpha; 2.5 there),
     # so it keeps its weight against the DPG loss on tasks with large Q values; 0: unscaled
     anneal_q_balance: float = 0.0

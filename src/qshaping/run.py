@@ -249,7 +249,8 @@ class Trainer:
         annealer = self.annealer()
         if annealer is not None:
             critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer)
-        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra, train_actor=not self.actor_held())
+        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra,
+                                train_actor=not self.actor_held())
         self._stats.critic_loss.append(out["critic_loss"])
         if "actor_loss" in out:
             self._stats.actor_loss.append(out["actor_loss"])
@@ -257,8 +258,8 @@ class Trainer:
 
     def actor_held(self) -> bool:
         """True for the first ``shaping.actor_hold`` updates after a shaping phase (critics learn, actor waits)."""
-        spec = self.state.get("anneal")
-        return spec is not None and self.cfg.shaping is not None and self.t - spec["start"] <= self.cfg.shaping.actor_hold
+        spec, sc = self.state.get("anneal"), self.cfg.shaping
+        return spec is not None and sc is not None and self.t - spec["start"] <= sc.actor_hold
 
     def annealer(self):
         """The annealed shaping terms of the latest shaping phase, or None (rebuilt after selection/resume)."""

@@ -19,8 +19,8 @@ class StackedLinear(nn.Module):
     """``P`` independent linear layers: ``y[p] = x[p] @ W[p] + b[p]`` for ``x`` of shape (P, B, in).
 
     ``compute_dtype=torch.bfloat16`` runs the matmul in bfloat16 (fp32 accumulation; weights, gradients and
-    Adam stay fp32): on CPUs with AMX or AVX512-BF16 a 256x256 layer is then ~4x faster. The output is
-    returned as fp32.
+    Adam stay fp32): on CPUs with AMX or AVX512-BF16 a 256x256 layer is then ~4x faster. Such a layer returns
+    bfloat16 (the ReLU after it touches half the bytes); an fp32 layer casts its input back to fp32.
     """
 
     def __init__(self, n_members: int, fan_in: int, fan_out: int, generators: Sequence[torch.Generator],
