@@ -105,8 +105,9 @@ def test_cli_ablation_flags_build_the_right_config():
     cfg = cli.config_from_args(p.parse_args(base + ["--no-q-shaping", "--no-policy-shaping", "--no-selection"]))
     assert (cfg.shaping.q_shaping, cfg.shaping.policy_shaping, cfg.selection) == (False, False, None)
     cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q", "--anneal-q-balance", "2.5",
-                                                    "--shape-at", "5000", "7500"]))
+                                                    "--shape-at", "5000", "7500", "--hold-noise", "0.3"]))
     assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q, cfg.shaping.anneal_q_balance) == (0, True, 2.5)
+    assert cfg.shaping.hold_noise == 0.3
     assert cfg.shaping.at == (5000, 7500)
     assert cli.config_from_args(p.parse_args(base)).shaping.actor_hold == ShapingConfig().actor_hold
     td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100"]))
@@ -169,3 +170,19 @@ def test_curves_after_shaping_use_the_shaping_evaluation(full_run):
         others = np.arange(len(before[m].returns)) != k
         assert np.array_equal(after[m].returns[others], before[m].returns[others])
         assert np.array_equal(after[m].cost, before[m].cost)  # same env steps
+
+
+def test_hold_noise_widens_exploration_only_while_the_actor_is_held(tmp_path):
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=0, n_states=300,
+                       actor_hold=60, hold_noise=0.3)
+    cfg = qs_config(shaping=sc, selection=None, steps=300, population=1)
+    tr = create(cfg, tmp_path / "n")
+    crash_training(tr, 201)
+    tr.agent.act = lambda obs: np.zeros((1, tr.task.act_dim), np.float32)  # the noise alone
+
+    def noise_std() -> float:
+        return float(np.std(np.concatenate([tr.act().ravel() for _ in range(800)])))
+
+    assert tr.actor_held() and 0.27 < noise_std() < 0.33
+    tr.t += 100  # past the hold
+    assert not tr.actor_held() and 0.08 < noise_std() < 0.12  # back to td3.exploration_noise (0.1)

@@ -76,6 +76,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC's balance, 2.5 there; default off)")
     g.add_argument("--actor-hold", type=int, default=None,
                    help="updates after each shaping phase that train the critics only (actor held)")
+    g.add_argument("--hold-noise", type=float, default=None,
+                   help="exploration noise while the actor is held (default: the TD3 exploration noise)")
     g.add_argument("--lambda1", type=float, default=None)
     g.add_argument("--lambda2", type=float, default=None)
     g.add_argument("--no-q-shaping", action="store_true", help="ablation: skip Eq. 1")
@@ -102,7 +104,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "q_steps": args.q_steps, "policy_steps": args.policy_steps, "q_mode": args.q_mode,
                 "q_target": args.q_target, "anneal_steps": args.anneal_steps,
                 "actor_hold": args.actor_hold, "anneal_q": args.anneal_q,
-                "anneal_q_balance": args.anneal_q_balance, "lambda1": args.lambda1,
+                "anneal_q_balance": args.anneal_q_balance, "hold_noise": args.hold_noise, "lambda1": args.lambda1,
                 "lambda2": args.lambda2}
         shaping = ShapingConfig(**{k: v for k, v in over.items() if v is not None},
                                 q_shaping=not args.no_q_shaping, policy_shaping=not args.no_policy_shaping)

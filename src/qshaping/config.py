@@ -115,6 +115,7 @@ class ShapingConfig:
     anneal_q_balance: float = 0.0
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
+    hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
     n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
     retries: int = 2  # provider retries with error feedback
     samples: int = 1  # programs requested from the provider; the first that passes the contract is used
@@ -132,7 +133,7 @@ class ShapingConfig:
             _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("batch_size", "n_states", "samples"):
             _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance"):
+        for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
 

@@ -228,7 +228,10 @@ class Trainer:
         if self.t < td3.learning_starts:
             return np.stack([g.uniform(-1.0, 1.0, self.task.act_dim) for g in self.rng_explore]).astype(np.float32)
         a = self.agent.act(self.envs.obs)
-        noise = np.stack([g.normal(0.0, td3.exploration_noise, self.task.act_dim) for g in self.rng_noise])
+        sigma = td3.exploration_noise
+        if self.cfg.shaping is not None and self.cfg.shaping.hold_noise > 0 and self.actor_held():
+            sigma = self.cfg.shaping.hold_noise  # wider action coverage while the critics evaluate the policy
+        noise = np.stack([g.normal(0.0, sigma, self.task.act_dim) for g in self.rng_noise])
         return np.clip(a + noise, -1.0, 1.0).astype(np.float32)
 
     def step(self) -> None:
