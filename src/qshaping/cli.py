@@ -289,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="Q-shaping vs TD3 on the embedded default: curves, a PNG, the comparison")
     p.add_argument("--task", default=DEMO_TASK)
-    p.add_argument("--steps", type=int, default=10_000)
+    p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--eval-every", type=int, default=2_500)
     p.add_argument("--out", default=None, help="folder for both runs and the PNG (default runs/demo)")
