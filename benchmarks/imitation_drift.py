@@ -93,10 +93,9 @@ def main() -> None:
     actor = lambda o: agent.act(o[None])[0]  # noqa: E731
     cfg = ShapingConfig(q_shaping=False, policy_steps=args.policy_steps)
     seeds = [10_000 + k for k in range(args.episodes)]
-    for name, pol in [("controller", controller)]:
-        res = [rollout(env, scaler, pol, controller, s, args.max_steps) for s in seeds]
-        print(f"{args.task} {name:10s} return {np.mean([r[0] for r in res]):8.1f} success "
-              f"{np.mean([r[1] for r in res]):.2f}", flush=True)
+    res = [rollout(env, scaler, controller, controller, s, args.max_steps) for s in seeds]
+    print(f"{args.task} controller return {np.mean([r[0] for r in res]):8.1f} success "
+          f"{np.mean([r[1] for r in res]):.2f}", flush=True)
     n = len(triples.good_s) // 2  # the first half of a library set: the controller's exact actions
     for rnd in range(args.rounds + 1):
         shape(agent, triples, cfg, [np.random.default_rng(args.seed + 100 + rnd)])
