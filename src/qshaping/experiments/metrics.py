@@ -28,6 +28,7 @@ from typing import Iterable, Optional, Sequence
 
 import numpy as np
 
+from qshaping.methods import event_log
 from qshaping.run import read_metrics
 
 
@@ -44,8 +45,6 @@ class Curve:
 
 def shaping_evaluations(run_dir: Path) -> dict[tuple[int, int], tuple[float, Optional[float]]]:
     """{(step, member): (return, success)} of the evaluations right after each shaping phase (events.jsonl)."""
-    from qshaping.methods import event_log
-
     out: dict[tuple[int, int], tuple[float, Optional[float]]] = {}
     for e in event_log(run_dir):
         if e.get("eval_after") is None:
