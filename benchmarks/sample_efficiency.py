@@ -42,7 +42,8 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                                 anneal_steps=args.anneal_steps, q_steps=args.q_steps, policy_steps=args.policy_steps,
                                 sync_targets=not args.no_sync, actor_hold=args.actor_hold,
                                 q_shaping=not args.no_q_shaping, anneal_q=args.anneal_q,
-                                anneal_q_balance=args.anneal_q_balance, hold_noise=args.hold_noise)
+                                anneal_q_balance=args.anneal_q_balance, hold_noise=args.hold_noise,
+                                release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                     population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts),
@@ -80,6 +81,9 @@ def main() -> None:
                     help="updates after shaping that move the critics only")
     ap.add_argument("--hold-noise", type=float, default=ShapingConfig().hold_noise,
                     help="exploration noise while the actor is held (0: the TD3 default)")
+    ap.add_argument("--release-fresh-adam", action="store_true", help="restart the actor's Adam when the hold ends")
+    ap.add_argument("--q-filter", action="store_true",
+                    help="annealed pull toward good actions only where the critic prefers them (with --anneal-q-balance)")
     ap.add_argument("--no-q-shaping", action="store_true", help="ablation: policy shaping only")
     ap.add_argument("--anneal-q", action="store_true", help="annealing keeps Eq. 1 in the critic loss too")
     ap.add_argument("--anneal-q-balance", type=float, default=ShapingConfig().anneal_q_balance,
@@ -97,7 +101,8 @@ def main() -> None:
     print(f"{args.task}: {args.steps} steps, K={args.seeds} reported agents, Q-shaping P={args.population}, "
           f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
           f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping} anneal_q={args.anneal_q} "
-          f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise}",
+          f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} "
+          f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter}",
           flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     curves = {m: run_curves(d) for m, d in dirs.items()}

@@ -5,7 +5,8 @@
    hidden-to-hidden matmuls (``TD3Config(hidden_matmul="bfloat16")``, for CPUs with AMX / AVX512-BF16);
 2. a population of P=10 (stacked weights) vs 10 single agents trained one after another, agent-steps/s.
 
-Usage: python benchmarks/throughput.py [--task Hopper-v5] [--steps 1000] [--threads 1]
+Usage: python benchmarks/throughput.py [--task Hopper-v5] [--steps 1000] [--threads 1] [--repeats 1]
+    [--no-population]
 Prints each measurement and the ratios (aims: single >= 1.3x SB3, population >= 1.3x sequential, on CPU).
 """
 
@@ -72,18 +73,27 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=1000)
     ap.add_argument("--population", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=1, help="interleaved rounds of the single-agent comparison")
+    ap.add_argument("--no-population", action="store_true", help="only the single-agent comparison")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"task {args.task}, {args.steps} timed steps after {args.warmup} warm-up, torch threads {args.threads}")
 
-    ours_1 = ours(args.task, 1, args.warmup, args.steps, 0)
-    print(f"ours TD3, 1 agent:           {ours_1:7.1f} env-steps/s")
-    sb3_1 = sb3(args.task, args.warmup, args.steps, 0)
-    print(f"stable-baselines3 TD3:       {sb3_1:7.1f} env-steps/s")
-    bf16_1 = ours(args.task, 1, args.warmup, args.steps, 0, "bfloat16")
-    print(f"ours TD3, 1 agent, bf16 hidden matmuls: {bf16_1:7.1f} env-steps/s")
-    print(f"ratio ours / SB3:            {ours_1 / sb3_1:7.2f}x   (aim >= 1.3x)")
-    print(f"ratio ours bf16 / SB3:       {bf16_1 / sb3_1:7.2f}x   (aim >= 1.3x)")
+    # Interleaved repeats: machine noise hits all three implementations alike; each ratio is from one round.
+    r32, r16 = [], []
+    for k in range(args.repeats):
+        ours_1 = ours(args.task, 1, args.warmup, args.steps, 0)
+        sb3_1 = sb3(args.task, args.warmup, args.steps, 0)
+        bf16_1 = ours(args.task, 1, args.warmup, args.steps, 0, "bfloat16")
+        r32.append(ours_1 / sb3_1)
+        r16.append(bf16_1 / sb3_1)
+        print(f"round {k + 1}: ours {ours_1:6.1f}, SB3 {sb3_1:6.1f}, ours bf16 {bf16_1:6.1f} env-steps/s; "
+              f"ours/SB3 {r32[-1]:.2f}x, ours bf16/SB3 {r16[-1]:.2f}x", flush=True)
+    for name, r in (("ours / SB3", r32), ("ours bf16 / SB3", r16)):
+        print(f"ratio {name + ':':18s} mean {sum(r) / len(r):.2f}x, min {min(r):.2f}x over {len(r)} rounds "
+              f"(aim >= 1.3x)")
+    if args.no_population:
+        return
 
     P = args.population
     pop = ours(args.task, P, args.warmup, args.steps, 0)

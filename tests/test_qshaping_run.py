@@ -105,9 +105,10 @@ def test_cli_ablation_flags_build_the_right_config():
     cfg = cli.config_from_args(p.parse_args(base + ["--no-q-shaping", "--no-policy-shaping", "--no-selection"]))
     assert (cfg.shaping.q_shaping, cfg.shaping.policy_shaping, cfg.selection) == (False, False, None)
     cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q", "--anneal-q-balance", "2.5",
-                                                    "--shape-at", "5000", "7500", "--hold-noise", "0.3"]))
+                                                    "--shape-at", "5000", "7500", "--hold-noise", "0.3",
+                                                    "--release-fresh-adam", "--q-filter"]))
     assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q, cfg.shaping.anneal_q_balance) == (0, True, 2.5)
-    assert cfg.shaping.hold_noise == 0.3
+    assert cfg.shaping.hold_noise == 0.3 and cfg.shaping.release_fresh_adam and cfg.shaping.q_filter
     assert cfg.shaping.at == (5000, 7500)
     assert cli.config_from_args(p.parse_args(base)).shaping.actor_hold == ShapingConfig().actor_hold
     td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100"]))
@@ -186,3 +187,27 @@ def test_hold_noise_widens_exploration_only_while_the_actor_is_held(tmp_path):
     assert tr.actor_held() and 0.27 < noise_std() < 0.33
     tr.t += 100  # past the hold
     assert not tr.actor_held() and 0.08 < noise_std() < 0.12  # back to td3.exploration_noise (0.1)
+
+
+@pytest.mark.parametrize("fresh", [False, True])
+def test_release_fresh_adam_restarts_the_actor_optimizer_when_the_hold_ends(tmp_path, fresh):
+    """With ``release_fresh_adam`` the first DPG step after the hold is Adam's first (step count 1, new
+    moments); without it the actor's Adam keeps counting from the policy-shaping phase."""
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=30, batch_size=32, anneal_steps=0, n_states=300,
+                       actor_hold=60, release_fresh_adam=fresh)
+    cfg = qs_config(shaping=sc, selection=None, steps=300, population=1)
+    tr = create(cfg, tmp_path / "a")
+    crash_training(tr, 201)
+
+    def adam_steps() -> int:
+        st = tr.agent.actor_opt.state
+        return int(next(iter(st.values()))["step"]) if st else 0
+
+    shaped = adam_steps()  # DPG steps before shaping plus the 30 policy-shaping steps
+    assert shaped >= 30
+    while tr.t < 260:
+        tr.step()
+    assert adam_steps() == shaped and not tr.releasing_actor()  # held: no actor steps
+    while tr.t < 264:  # t = 261 is the release; the actor steps on every second update
+        tr.step()
+    assert adam_steps() == (2 if fresh else shaped + 2)

@@ -130,3 +130,33 @@ def test_q_balance_scales_eq2_by_the_critics_q_scale():
     with torch.no_grad():
         scale = ag.q_values(gs, ag.policy(gs))[0].abs().mean(dim=1) / 2.5
     assert torch.allclose(balanced, plain * scale)
+
+
+def test_q_filtered_pull_acts_only_where_the_critic_prefers_the_good_action():
+    """After Eq. 1 on the toy set the critic rates good actions above the (unshaped) policy's almost everywhere,
+    so the filter is on; once the policy takes the good actions and the critic rates them equal or lower, the
+    pull is zero. No push-away term, and the config refuses the filter without its alpha."""
+    from qshaping.shaping.losses import filtered_pull_loss
+
+    ag, tr = agent(), toy_triples(64)
+    s = torch.from_numpy(np.broadcast_to(tr.good_s, (P, *tr.good_s.shape)).copy())
+    a = torch.from_numpy(np.broadcast_to(tr.good_a, (P, *tr.good_a.shape)).copy())
+    shape(ag, tr, ShapingConfig(q_steps=800, policy_steps=0, q_mode="sequential", batch_size=64), gens())
+    loss, on = filtered_pull_loss(ag, s, a, alpha=2.5)
+    assert bool((on > 0.8).all()) and bool((loss > 0).all())
+    # Hand-built check of the mask: only rows where Q1(s, a) > Q1(s, mu(s)) contribute.
+    with torch.no_grad():
+        mu = ag.policy(s)
+        mask = (ag.q_values(s, a)[0] > ag.q_values(s, mu)[0]).float()
+        scale = ag.q_values(s, mu)[0].abs().mean(dim=1) / 2.5
+        expected = scale * (mask * ((mu - a) ** 2).sum(-1)).mean(dim=1)
+    assert torch.allclose(loss, expected)
+    # A critic that rates every action the same: the strict filter is off, the pull is exactly zero.
+    for layer in ag.q1.layers:
+        torch.nn.init.zeros_(layer.weight)
+    loss, on = filtered_pull_loss(ag, s, a, alpha=2.5)
+    assert bool((on == 0).all()) and bool((loss == 0).all())
+    with pytest.raises(ValueError, match="anneal_q_balance"):
+        ShapingConfig(q_filter=True)
+    annealed = AnnealedShaping(ag, tr, ShapingConfig(anneal_steps=100, q_filter=True, anneal_q_balance=2.5), 0)
+    assert annealed.extras(10, gens())[1]().shape == (P,)

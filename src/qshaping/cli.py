@@ -78,6 +78,11 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="updates after each shaping phase that train the critics only (actor held)")
     g.add_argument("--hold-noise", type=float, default=None,
                    help="exploration noise while the actor is held (default: the TD3 exploration noise)")
+    g.add_argument("--q-filter", action="store_true", default=None,
+                   help="the annealed actor term pulls toward good actions only where the critic prefers them "
+                        "(needs --anneal-q-balance ALPHA)")
+    g.add_argument("--release-fresh-adam", action="store_true", default=None,
+                   help="restart the actor's Adam moments when the hold ends")
     g.add_argument("--lambda1", type=float, default=None)
     g.add_argument("--lambda2", type=float, default=None)
     g.add_argument("--no-q-shaping", action="store_true", help="ablation: skip Eq. 1")
@@ -104,7 +109,9 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "q_steps": args.q_steps, "policy_steps": args.policy_steps, "q_mode": args.q_mode,
                 "q_target": args.q_target, "anneal_steps": args.anneal_steps,
                 "actor_hold": args.actor_hold, "anneal_q": args.anneal_q,
-                "anneal_q_balance": args.anneal_q_balance, "hold_noise": args.hold_noise, "lambda1": args.lambda1,
+                "anneal_q_balance": args.anneal_q_balance, "hold_noise": args.hold_noise,
+                "release_fresh_adam": args.release_fresh_adam,
+                "q_filter": args.q_filter, "lambda1": args.lambda1,
                 "lambda2": args.lambda2}
         shaping = ShapingConfig(**{k: v for k, v in over.items() if v is not None},
                                 q_shaping=not args.no_q_shaping, policy_shaping=not args.no_policy_shaping)

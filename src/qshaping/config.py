@@ -113,9 +113,15 @@ class ShapingConfig:
     # > 0: the annealed Eq. 2 is scaled by mean|Q(s, mu(s))| / anneal_q_balance (TD3+BC's alpha; 2.5 there),
     # so it keeps its weight against the DPG loss on tasks with large Q values; 0: unscaled
     anneal_q_balance: float = 0.0
+    # True: the annealed actor term is the Q-filtered pull (docs/shaping.md): toward good actions only where
+    # the critic rates them above mu(s), no push-away, scaled with alpha = anneal_q_balance (must be > 0)
+    q_filter: bool = False
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
+    # When the hold ends, start the actor's Adam afresh: its moments were estimated on Eq. 2's small
+    # gradients, so the first DPG steps would otherwise be several times the learning rate (docs/shaping.md).
+    release_fresh_adam: bool = False
     n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
     retries: int = 2  # provider retries with error feedback
     samples: int = 1  # programs requested from the provider; the first that passes the contract is used
@@ -136,6 +142,8 @@ class ShapingConfig:
         for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
+        _require(not self.q_filter or self.anneal_q_balance > 0,
+                 "shaping.q_filter needs shaping.anneal_q_balance > 0 (its alpha, e.g. 2.5)")
 
 
 @dataclass(frozen=True)

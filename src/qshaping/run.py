@@ -249,6 +249,8 @@ class Trainer:
         """One TD3 gradient step on each member's own replay minibatch (plus annealed shaping terms, if any)."""
         batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer)
         critic_extra, actor_extra = None, None
+        if self.releasing_actor() and self.cfg.shaping.release_fresh_adam:
+            self.agent.reset_actor_optimizer()
         annealer = self.annealer()
         if annealer is not None:
             critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer)
@@ -263,6 +265,11 @@ class Trainer:
         """True for the first ``shaping.actor_hold`` updates after a shaping phase (critics learn, actor waits)."""
         spec, sc = self.state.get("anneal"), self.cfg.shaping
         return spec is not None and sc is not None and self.t - spec["start"] <= sc.actor_hold
+
+    def releasing_actor(self) -> bool:
+        """True at the first update after the hold, the one where DPG resumes."""
+        spec, sc = self.state.get("anneal"), self.cfg.shaping
+        return spec is not None and sc is not None and self.t - spec["start"] == sc.actor_hold + 1
 
     def annealer(self):
         """The annealed shaping terms of the latest shaping phase, or None (rebuilt after selection/resume)."""

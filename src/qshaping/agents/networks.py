@@ -41,7 +41,7 @@ class StackedLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.compute_dtype == torch.float32:
-            return torch.baddbmm(self.bias, x.float(), self.weight)
+            return torch.baddbmm(self.bias, x, self.weight)
         dt = self.compute_dtype
         return torch.baddbmm(self.bias.to(dt), x.to(dt), self.weight.to(dt))
 
@@ -63,10 +63,13 @@ class StackedMLP(nn.Module):
         self.tanh_output = tanh_output
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             x = layer(x)
-            if i < len(self.layers) - 1:
-                x = torch.relu_(x)  # in place: baddbmm's backward needs its inputs, not its output
+            if i < last:
+                # Cast for the next layer before the ReLU (which then, and in backward, touches half the bytes
+                # when the next layer is bfloat16); in place: baddbmm's backward needs its inputs only.
+                x = torch.relu_(x.to(self.layers[i + 1].compute_dtype))
         return torch.tanh(x) if self.tanh_output else x
 
 

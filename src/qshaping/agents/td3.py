@@ -52,9 +52,10 @@ class ObsScaler(nn.Module):
         shift = np.where(finite, -1.0 - low * scale, 0.0)
         self.register_buffer("scale", torch.as_tensor(scale, dtype=torch.float32))
         self.register_buffer("shift", torch.as_tensor(shift, dtype=torch.float32))
+        self.identity = not bool(finite.any())  # e.g. MuJoCo's unbounded observations: skip two ops per call
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return obs * self.scale + self.shift
+        return obs if self.identity else obs * self.scale + self.shift
 
 
 class PopulationTD3(nn.Module):
@@ -89,6 +90,10 @@ class PopulationTD3(nn.Module):
         fused = self.cfg.fused_adam
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.cfg.actor_lr, fused=fused)
         self.critic_opt = torch.optim.Adam(self._critic_params(), lr=self.cfg.critic_lr, fused=fused)
+
+    def reset_actor_optimizer(self) -> None:
+        """Forget the actor's Adam moments and step count (the next step is Adam's first, bias-corrected)."""
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.cfg.actor_lr, fused=self.cfg.fused_adam)
 
     def q_values(self, obs: torch.Tensor, actions: torch.Tensor, target: bool = False) -> list[torch.Tensor]:
         """Each critic's Q(s, a) for (P, B, .) inputs, as (P, B) tensors."""

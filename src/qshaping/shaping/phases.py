@@ -8,6 +8,7 @@ See ``qshaping.shaping.losses`` for the equations and docs/shaping.md for the ch
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -16,7 +17,7 @@ import torch
 from qshaping.agents.td3 import PopulationTD3
 from qshaping.config import ShapingConfig
 from qshaping.heuristics.heuristic_set import HeuristicSet
-from qshaping.shaping.losses import policy_shaping_loss, q_shaping_loss
+from qshaping.shaping.losses import filtered_pull_loss, policy_shaping_loss, q_shaping_loss
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,14 @@ class ShapingLosses:
         return loss
 
 
+    def filtered_pull(self, generators: Sequence[np.random.Generator]) -> torch.Tensor:
+        """The Q-filtered pull toward good actions (``losses.filtered_pull_loss``) on one minibatch: (P,)."""
+        t = self.triples
+        gs, ga = _batch([t.good_s, t.good_a], _rows(len(t.good_s), self.cfg.batch_size, generators))
+        loss, _ = filtered_pull_loss(self.agent, gs, ga, self.cfg.anneal_q_balance)
+        return loss
+
+
 def shape(agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, generators: Sequence[np.random.Generator],
           td_loss: Optional[Callable[[], torch.Tensor]] = None) -> tuple[dict[str, list[float]], Optional[np.ndarray]]:
     """Run one shaping phase in place: ``q_steps`` of Eq. 1, then ``policy_steps`` of Eq. 2.
@@ -162,7 +171,11 @@ class AnnealedShaping:
             return None, None
         c = self.cfg
         critic = (lambda: w * c.q_weight * self.losses.q_loss(generators)) if c.q_shaping and c.anneal_q else None
-        actor = (lambda: w * self.losses.policy_loss(generators, c.anneal_q_balance)) if c.policy_shaping else None
+        actor = None
+        if c.policy_shaping:
+            term = self.losses.filtered_pull if c.q_filter else partial(self.losses.policy_loss,
+                                                                         q_balance=c.anneal_q_balance)
+            actor = lambda: w * term(generators)  # noqa: E731
         return critic, actor
 
 
