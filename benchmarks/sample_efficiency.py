@@ -22,11 +22,10 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from qshaping.config import EvalConfig, RunConfig, SelectionConfig, ShapingConfig, TD3Config
-from qshaping.experiments.metrics import mean_curve, run_curves, steps_to_threshold, threshold
+from qshaping.experiments.metrics import comparison_threshold, mean_curve, run_curves, steps_to_threshold
 from qshaping.heuristics.library import library_path
 from qshaping.methods import open_run, store_program
 from qshaping.run import run_complete
@@ -107,9 +106,7 @@ def main() -> None:
     dirs = {m: run_method(m, args, out) for m in args.methods}
     curves = {m: run_curves(d) for m, d in dirs.items()}
     means = {m: mean_curve(c) for m, c in curves.items()}
-    peak = max(float(np.max(y)) for _, y in means.values())
-    floor = min(float(np.min(y)) for _, y in means.values())
-    thr = threshold(peak, floor)
+    peak, floor, thr = comparison_threshold(means)
     # The same runs, with the evaluation at each shaping step taken right after shaping instead of before
     # (same env steps; the threshold stays the one above).
     for m in [m for m in args.methods if m != "td3"]:

@@ -4,12 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from qshaping.experiments.metrics import Curve, first_hit, steps_to_threshold, sustained_hit, threshold
+from qshaping.experiments.metrics import (Curve, comparison_threshold, first_hit, steps_to_threshold, sustained_hit,
+                                         threshold)
 
 
 def test_threshold_between_floor_and_peak():
     assert threshold(100.0) == 80.0
     assert threshold(-100.0, floor=-1100.0) == -300.0
+
+
+def test_comparison_threshold_spans_every_method_mean_curve():
+    x = np.array([0, 5000, 10000])
+    means = {"td3": (x, np.array([-1200.0, -800.0, -300.0])), "qshaping": (x, np.array([-1100.0, -150.0, -140.0]))}
+    assert comparison_threshold(means) == (-140.0, -1200.0, threshold(-140.0, -1200.0))
 
 
 def test_first_and_sustained_hits():

@@ -163,7 +163,7 @@ DEMO_TASK = "MountainCarContinuous-v0"
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Q-shaping (library heuristic) vs TD3 on the embedded default: same seed, same backbone, a PNG."""
-    from qshaping.experiments.metrics import mean_curve, run_curves, steps_to_threshold, threshold
+    from qshaping.experiments.metrics import comparison_threshold, mean_curve, run_curves, steps_to_threshold
     from qshaping.experiments.plots import plot_learning_curves
     from qshaping.methods import open_run, prepare
 
@@ -182,9 +182,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         runs[name] = run_dir
     curves = {k: run_curves(v) for k, v in runs.items()}
     means = {k: mean_curve(c) for k, c in curves.items()}
-    peak = max(float(y.max()) for _, y in means.values())
-    floor = min(float(y.min()) for _, y in means.values())
-    thr = threshold(peak, floor)
+    peak, _, thr = comparison_threshold(means)
     png = plot_learning_curves(runs, root / "learning_curves.png", title=f"{args.task}: Q-shaping vs TD3 (seed 0)",
                                threshold=thr)
     print(f"\n{args.task}, {args.steps} steps, seed 0; 80% of peak ({peak:.1f}) = {thr:.1f}")

@@ -24,7 +24,7 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Optional, Sequence
+from typing import Iterable, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -93,6 +93,20 @@ def run_curves(run_dir: Path, final_only: bool = True, after_shaping: bool = Fal
 def threshold(peak: float, floor: float = 0.0, frac: float = 0.8) -> float:
     """``floor + frac * (peak - floor)``: 80% of the way from ``floor`` to the peak."""
     return floor + frac * (peak - floor)
+
+
+def comparison_threshold(means: Mapping[str, tuple[np.ndarray, np.ndarray]], frac: float = 0.8
+                         ) -> tuple[float, float, float]:
+    """(peak, floor, threshold) of a comparison: the best and the worst evaluation on any method's mean curve.
+
+    The paper's peak is the best baseline's; we take the best of every method compared (on tasks where TD3
+    never leaves a do-nothing optimum, e.g. MountainCarContinuous, the baseline's peak makes the threshold
+    trivial), and measure the threshold from the worst mean evaluation so it means the same for negative
+    returns (Pendulum).
+    """
+    peak = max(float(np.max(y)) for _, y in means.values())
+    floor = min(float(np.min(y)) for _, y in means.values())
+    return peak, floor, threshold(peak, floor, frac)
 
 
 def first_hit(x: np.ndarray, y: np.ndarray, thr: float) -> Optional[float]:
