@@ -54,3 +54,13 @@ def test_bfloat16_keeps_fp32_weights_and_fits_as_well_as_fp32():
 def test_unknown_matmul_dtype_is_refused():
     with pytest.raises(ConfigError, match="hidden_matmul"):
         TD3Config(hidden_matmul="float16")
+
+
+def test_acting_uses_the_exact_fp32_network_in_bfloat16_mode():
+    """``act`` (exploration and evaluation) runs the same weights in fp32: it equals the fp32 agent's actions
+    exactly, while the training forward pass (``policy``) is the bf16 approximation."""
+    a = agents()
+    obs = np.random.default_rng(0).uniform(-1, 1, (2, 5)).astype(np.float32)
+    assert np.array_equal(a["bfloat16"].act(obs), a["float32"].act(obs))
+    train_path = a["bfloat16"].policy(torch.from_numpy(obs).unsqueeze(1)).squeeze(1).detach().numpy()
+    assert not np.array_equal(train_path, a["float32"].act(obs))

@@ -39,8 +39,9 @@ class StackedLinear(nn.Module):
         self.weight = nn.Parameter(w)
         self.bias = nn.Parameter(b)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.compute_dtype == torch.float32:
+    def forward(self, x: torch.Tensor, exact: bool = False) -> torch.Tensor:
+        """``exact=True`` computes in fp32 whatever ``compute_dtype`` is (``x`` must then be fp32)."""
+        if exact or self.compute_dtype == torch.float32:
             return torch.baddbmm(self.bias, x, self.weight)
         dt = self.compute_dtype
         return torch.baddbmm(self.bias.to(dt), x.to(dt), self.weight.to(dt))
@@ -62,14 +63,16 @@ class StackedMLP(nn.Module):
             for k, (i, o) in enumerate(zip(sizes[:-1], sizes[1:])))
         self.tanh_output = tanh_output
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, exact: bool = False) -> torch.Tensor:
+        """``exact=True``: every layer in fp32 (used for acting, where the casts would cost more than the
+        bfloat16 matmuls save on a batch of one row per member)."""
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            x = layer(x)
+            x = layer(x, exact)
             if i < last:
                 # Cast for the next layer before the ReLU (which then, and in backward, touches half the bytes
                 # when the next layer is bfloat16); in place: baddbmm's backward needs its inputs only.
-                x = torch.relu_(x.to(self.layers[i + 1].compute_dtype))
+                x = torch.relu_(x if exact else x.to(self.layers[i + 1].compute_dtype))
         return torch.tanh(x) if self.tanh_output else x
 
 

@@ -107,9 +107,12 @@ class PopulationTD3(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Deterministic actions in [-1, 1] for one observation per member: (P, obs_dim) -> (P, act_dim)."""
+        """Deterministic actions in [-1, 1] for one observation per member: (P, obs_dim) -> (P, act_dim).
+
+        Always computed in fp32 (the exact network; with ``hidden_matmul="bfloat16"`` only training uses
+        bfloat16 matmuls, see docs/DEVIATIONS.md)."""
         o = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(1)
-        return self.policy(o).squeeze(1).numpy()
+        return self.actor(self.obs_scaler(o), exact=True).squeeze(1).numpy()
 
     # -- the TD3 update --------------------------------------------------------------------------------
     def critic_loss(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator]
