@@ -33,23 +33,29 @@ import torch
 from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config
 from qshaping.heuristics.library import library_path
 from qshaping.methods import events_for, open_run, store_program
-from qshaping.run import Trainer, run_complete
+from qshaping.run import Trainer
 
 
 def release_checkpoint(args: argparse.Namespace) -> Path:
-    """A run trained to the step where the last hold ends (checkpoint there); reused when complete."""
+    """A run trained to the step where the last hold ends (checkpoint there), reused if it is there already.
+
+    Its budget is the release step plus ``--after``, so the continuations use the replay capacity the full
+    run has (``train(until=...)`` stops at the release)."""
     release = max(args.shape_at) + args.actor_hold
     sc = ShapingConfig(at=tuple(args.shape_at), q_shaping=args.q_shaping, actor_hold=args.actor_hold)
-    cfg = RunConfig(task=args.task, method="qshaping", steps=release, seed=args.seed, population=1,
+    cfg = RunConfig(task=args.task, method="qshaping", steps=release + args.after, seed=args.seed, population=1,
                     td3=TD3Config(), eval=EvalConfig(every=5_000, episodes=args.eval_episodes), shaping=sc)
     out = Path(args.out or f"benchmarks/results/release-probe-{args.task}-{args.seed}") / "run"
-    if not run_complete(out):
-        tr = open_run(cfg, out)
-        if tr.t == 0:  # the hand-written library program (provenance: qshaping developers)
-            store_program(out, library_path(args.task).read_text())
+    tr = open_run(cfg, out)
+    if tr.t == 0:  # the hand-written library program (provenance: qshaping developers)
+        store_program(out, library_path(args.task).read_text())
+    if tr.t < release:
         t0 = time.time()
-        tr.train()
+        tr.train(until=release)
         print(f"[run] trained to the release step {release} in {time.time() - t0:.0f} s -> {out}", flush=True)
+    if tr.t != release:
+        raise SystemExit(f"{out} is at step {tr.t}, not at the release step {release}: use another --out")
+    tr.close_writer()
     return out
 
 

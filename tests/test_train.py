@@ -15,7 +15,7 @@ import pytest
 from conftest import crash_training, tiny_config
 
 from qshaping import cli
-from qshaping.run import RunError, Trainer, read_metrics
+from qshaping.run import RunError, Trainer, read_metrics, run_complete
 
 DETERMINISTIC = ("step", "total_env_steps", "member", "return_mean", "return_std", "length_mean",
                  "train_episodes", "train_return_mean", "critic_loss", "actor_loss")
@@ -54,6 +54,20 @@ def test_resume_after_crash_equals_uninterrupted_run(tmp_path, crash_at):
     resumed.train()
     assert read_metrics(tmp_path / "crashed") == full
     assert json.loads((tmp_path / "crashed" / "status.json").read_text())["status"] == "complete"
+
+
+def test_train_until_stops_with_a_checkpoint_and_resumes_to_the_same_numbers(tmp_path):
+    """``train(until=k)`` stops at step k (not on the checkpoint grid) with a checkpoint there; the run is not
+    complete, and resuming it to the end gives the uninterrupted run's metrics."""
+    cfg = tiny_config()
+    full = run(cfg, tmp_path / "full")
+    tr = Trainer.create(cfg, tmp_path / "staged")
+    tr.train(until=333)
+    assert tr.t == 333 and not run_complete(tmp_path / "staged")
+    resumed = Trainer.resume(tmp_path / "staged")
+    assert resumed.t == 333
+    resumed.train()
+    assert read_metrics(tmp_path / "staged") == full and run_complete(tmp_path / "staged")
 
 
 TRAIN_ARGS = ["--task", "Pendulum-v1", "--steps", "3000", "--seed", "4", "--population", "2", "--hidden", "16", "16",

@@ -187,16 +187,21 @@ class Trainer:
         return trainer
 
     # -- the loop --------------------------------------------------------------------------------------
-    def train(self, progress: bool = False) -> None:
-        """Run until ``cfg.steps`` per-agent steps, evaluating and checkpointing on the way."""
+    def train(self, progress: bool = False, until: Optional[int] = None) -> None:
+        """Run until ``cfg.steps`` per-agent steps, evaluating and checkpointing on the way.
+
+        ``until`` stops earlier, at that step, with a checkpoint there (the run stays resumable, as after a
+        kill); the run's configuration, replay capacity included, is still the one for ``cfg.steps``.
+        """
         cfg = self.cfg
+        end = cfg.steps if until is None else min(int(until), cfg.steps)
         bar = None
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=cfg.steps, initial=self.t, unit="step", dynamic_ncols=True,
                        desc=f"{cfg.method} {cfg.task} P={len(self.member_ids)}")
         try:
-            while self.t < cfg.steps:
+            while self.t < end:
                 self._run_due_events()
                 self.step()
                 if bar is not None:
@@ -206,9 +211,9 @@ class Trainer:
                     if bar is not None:
                         bar.set_postfix(eval_return=f"{float(np.max(res.return_mean)):.1f}",
                                         total_steps=self.total_env_steps)
-                if self.t % cfg.checkpoint_interval == 0 or self.t == cfg.steps:
+                if self.t % cfg.checkpoint_interval == 0 or self.t == end:
                     self.save_checkpoint()
-            self._write_status("complete")
+            self._write_status("complete" if self.t >= cfg.steps else "running")
         finally:
             if bar is not None:
                 bar.close()
