@@ -119,8 +119,8 @@ class ShapingConfig:
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
-    # When the hold ends, start the actor's Adam afresh: its moments were estimated on Eq. 2's small
-    # gradients, so the first DPG steps would otherwise be several times the learning rate (docs/shaping.md).
+    # When the hold ends, start the actor's Adam afresh (its moments were estimated on Eq. 2's small
+    # gradients); tested on window-close, where it did not help (docs/shaping.md).
     release_fresh_adam: bool = False
     n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
     retries: int = 2  # provider retries with error feedback
