@@ -22,6 +22,7 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from qshaping.config import EvalConfig, RunConfig, SelectionConfig, ShapingConfig, TD3Config
@@ -115,6 +116,11 @@ def main() -> None:
     print(f"peak {peak:.1f}, floor {floor:.1f}, 80% threshold {thr:.1f}")
     for m, (x, y) in means.items():
         print(f"{m:16s} curve: " + " ".join(f"{int(a)}:{b:.0f}" for a, b in zip(x, y)))
+    for m in args.methods:  # tasks with a success metric (MetaWorld): the mean success rate at each evaluation
+        if all(c.success is not None for c in curves[m]):
+            n = min(len(c.success) for c in curves[m])
+            rate = np.mean([c.success[-n:] for c in curves[m]], axis=0)
+            print(f"{m:16s} success: " + " ".join(f"{int(a)}:{b:.2f}" for a, b in zip(means[m][0][-n:], rate)))
     print(f"{'method':16s} {'first/agent':>12s} {'sustained/agent':>16s} {'first/cost':>11s} {'sustained/cost':>15s}")
     res = {}
     for m, c in curves.items():
