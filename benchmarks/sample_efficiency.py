@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qshaping.config import EvalConfig, RunConfig, SelectionConfig, ShapingConfig, TD3Config
+from qshaping.config import EvalConfig, RunConfig, SelectionConfig, ShapingConfig, TD3Config, load_config
 from qshaping.experiments.metrics import comparison_threshold, mean_curve, run_curves, steps_to_threshold
 from qshaping.heuristics.library import library_path
 from qshaping.methods import open_run, store_program
@@ -46,10 +46,13 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                                 release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
-                    population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts),
+                    population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts,
+                                               critic_layer_norm=args.critic_layer_norm),
                     eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes),
                     shaping=shaping, selection=selection)
     run_dir = out / method
+    if (run_dir / "config.json").exists() and load_config(run_dir / "config.json") != cfg:
+        raise SystemExit(f"{run_dir} holds a run with another configuration; use another --out")
     if run_complete(run_dir):
         return run_dir
     tr = open_run(cfg, run_dir)
@@ -89,6 +92,7 @@ def main() -> None:
     ap.add_argument("--anneal-q-balance", type=float, default=ShapingConfig().anneal_q_balance,
                     help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC balance; 0: off)")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    ap.add_argument("--critic-layer-norm", action="store_true", help="LayerNorm critics, for TD3 and Q-shaping alike")
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--methods", nargs="+", default=["td3", "qshaping"])
@@ -102,7 +106,8 @@ def main() -> None:
           f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
           f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping} anneal_q={args.anneal_q} "
           f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} "
-          f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter}",
+          f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter} "
+          f"critic_layer_norm={args.critic_layer_norm}",
           flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     curves = {m: run_curves(d) for m, d in dirs.items()}

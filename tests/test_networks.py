@@ -64,3 +64,31 @@ def test_acting_uses_the_exact_fp32_network_in_bfloat16_mode():
     assert np.array_equal(a["bfloat16"].act(obs), a["float32"].act(obs))
     train_path = a["bfloat16"].policy(torch.from_numpy(obs).unsqueeze(1)).squeeze(1).detach().numpy()
     assert not np.array_equal(train_path, a["float32"].act(obs))
+
+
+def test_layer_norm_critic_is_per_member_selectable_and_off_by_default():
+    """``critic_layer_norm`` adds a per-member LayerNorm after each critic hidden layer (not the actor's): a
+    member of a population computes what the single agent with its generator computes, selection keeps the
+    norms' parameters, and the critic's hidden pre-activations are normalised."""
+    assert not TD3Config().critic_layer_norm
+
+    def make(P, first=0):
+        gens = [torch.Generator().manual_seed(first + i) for i in range(P)]
+        return PopulationTD3(TD3Config(hidden=(32, 32), critic_layer_norm=True), 5, 2, gens, -np.ones(5), np.ones(5))
+
+    pop, single = make(3), make(1, first=2)
+    assert pop.actor.norms is None and len(pop.q1.norms) == 2 and len(pop.q2.norms) == 2
+    s, a = torch.randn(1, 16, 5), torch.rand(1, 16, 2) * 2 - 1
+    q_pop = pop.q_values(s.expand(3, -1, -1), a.expand(3, -1, -1))[0]
+    assert torch.allclose(q_pop[2], single.q_values(s, a)[0][0], atol=1e-6)
+    with torch.no_grad():
+        pop.q1.norms[0].bias[1] += 1.0  # make member 1's norm distinguishable
+    pop.select([1, 1])
+    assert pop.n_members == 2 and torch.equal(pop.q1.norms[0].bias[0], pop.q1.norms[0].bias[1])
+    assert float(pop.q1.norms[0].bias[0].detach().mean()) == pytest.approx(1.0)
+    plain = PopulationTD3(TD3Config(hidden=(32, 32)), 5, 2, [torch.Generator().manual_seed(2)], -np.ones(5), np.ones(5))
+    assert not torch.allclose(plain.q_values(s, a)[0], single.q_values(s, a)[0])  # the norms really run
+    batch = {"obs": s, "actions": a, "rewards": torch.ones(1, 16), "next_obs": s, "terminated": torch.zeros(1, 16)}
+    before = single.q1.norms[1].weight.detach().clone()
+    single.update(batch, [torch.Generator().manual_seed(0)])
+    assert not torch.equal(before, single.q1.norms[1].weight)  # and learn with the critic

@@ -58,6 +58,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hidden", type=int, nargs="+", default=None, help="hidden layer sizes (default 256 256)")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--learning-starts", type=int, default=None)
+    p.add_argument("--critic-layer-norm", action="store_true", default=None,
+                   help="LayerNorm after the critics' hidden layers (every method alike)")
     p.add_argument("--eval-every", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--checkpoint-every", type=int, default=0)
@@ -96,7 +98,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     """Build a validated RunConfig from ``train`` options."""
     task = get_task(args.task)  # unknown tasks fail here, before anything is created
     td3_over = {k: v for k, v in {"hidden": tuple(args.hidden) if args.hidden else None,
-                                  "batch_size": args.batch_size, "learning_starts": args.learning_starts}.items()
+                                  "batch_size": args.batch_size, "learning_starts": args.learning_starts,
+                                  "critic_layer_norm": args.critic_layer_norm}.items()
                 if v is not None}
     td3 = TD3Config.ddpg(**td3_over) if args.method == "ddpg" else TD3Config(**td3_over)
     ev = EvalConfig(**{k: v for k, v in {"every": args.eval_every, "episodes": args.eval_episodes}.items()

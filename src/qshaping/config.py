@@ -48,6 +48,8 @@ class TD3Config:
     # dtype of the hidden-to-hidden matmuls: "float32" (reference) or "bfloat16" (faster on CPUs with AMX /
     # AVX512-BF16; input and output layers, weights, gradients and Adam stay fp32). See docs/DEVIATIONS.md.
     hidden_matmul: str = "float32"
+    # LayerNorm after each hidden layer of the critics (off: CleanRL's TD3). See docs/DEVIATIONS.md.
+    critic_layer_norm: bool = False
 
     MATMUL_DTYPES = ("float32", "bfloat16")
 

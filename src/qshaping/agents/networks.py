@@ -47,6 +47,24 @@ class StackedLinear(nn.Module):
         return torch.baddbmm(self.bias.to(dt), x.to(dt), self.weight.to(dt))
 
 
+class StackedLayerNorm(nn.Module):
+    """Layer normalisation over the features of each row, with a per-member affine map (initialised 1, 0).
+
+    Computed in fp32 whatever the input dtype. Used after the critic's hidden layers when
+    ``TD3Config.critic_layer_norm`` is set (Ball et al. 2023, RLPD: it bounds how far Q extrapolates to
+    actions the data does not cover).
+    """
+
+    def __init__(self, n_members: int, features: int, eps: float = 1e-5) -> None:
+        super().__init__()
+        self.features, self.eps = features, eps
+        self.weight = nn.Parameter(torch.ones(n_members, 1, features))
+        self.bias = nn.Parameter(torch.zeros(n_members, 1, features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.nn.functional.layer_norm(x.float(), (self.features,), eps=self.eps) * self.weight + self.bias
+
+
 class StackedMLP(nn.Module):
     """ReLU MLP with stacked members; optional ``tanh`` on the output (the actor's squashing).
 
@@ -55,12 +73,15 @@ class StackedMLP(nn.Module):
     """
 
     def __init__(self, n_members: int, sizes: Sequence[int], generators: Sequence[torch.Generator],
-                 tanh_output: bool = False, hidden_dtype: torch.dtype = torch.float32) -> None:
+                 tanh_output: bool = False, hidden_dtype: torch.dtype = torch.float32,
+                 layer_norm: bool = False) -> None:
+        """``layer_norm``: a :class:`StackedLayerNorm` between every hidden layer and its ReLU."""
         super().__init__()
         n = len(sizes) - 1
         self.layers = nn.ModuleList(
             StackedLinear(n_members, i, o, generators, hidden_dtype if 0 < k < n - 1 else torch.float32)
             for k, (i, o) in enumerate(zip(sizes[:-1], sizes[1:])))
+        self.norms = nn.ModuleList(StackedLayerNorm(n_members, o) for o in sizes[1:-1]) if layer_norm else None
         self.tanh_output = tanh_output
 
     def forward(self, x: torch.Tensor, exact: bool = False) -> torch.Tensor:
@@ -70,6 +91,8 @@ class StackedMLP(nn.Module):
         for i, layer in enumerate(self.layers):
             x = layer(x, exact)
             if i < last:
+                if self.norms is not None:
+                    x = self.norms[i](x)
                 # Cast for the next layer before the ReLU (which then, and in backward, touches half the bytes
                 # when the next layer is bfloat16); in place: baddbmm's backward needs its inputs only.
                 x = torch.relu_(x if exact else x.to(self.layers[i + 1].compute_dtype))
@@ -79,7 +102,7 @@ class StackedMLP(nn.Module):
 def select_members(module: nn.Module, index: torch.Tensor) -> None:
     """Keep (and reorder) the members ``index`` of every stacked parameter of ``module``, in place."""
     for layer in module.modules():
-        if isinstance(layer, StackedLinear):
+        if isinstance(layer, (StackedLinear, StackedLayerNorm)):
             layer.weight = nn.Parameter(layer.weight.detach()[index].clone())
             layer.bias = nn.Parameter(layer.bias.detach()[index].clone())
 

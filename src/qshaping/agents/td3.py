@@ -70,8 +70,9 @@ class PopulationTD3(nn.Module):
         self.obs_scaler = ObsScaler(obs_low, obs_high, enabled=cfg.scale_observations)
         dt = getattr(torch, cfg.hidden_matmul)
         self.actor = StackedMLP(P, [obs_dim, *h, act_dim], init_generators, tanh_output=True, hidden_dtype=dt)
-        self.q1 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators, hidden_dtype=dt)
-        self.q2 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators, hidden_dtype=dt) \
+        ln = cfg.critic_layer_norm
+        self.q1 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators, hidden_dtype=dt, layer_norm=ln)
+        self.q2 = StackedMLP(P, [obs_dim + act_dim, *h, 1], init_generators, hidden_dtype=dt, layer_norm=ln) \
             if cfg.twin_critics else None
         self.actor_target = copy.deepcopy(self.actor)
         self.q1_target = copy.deepcopy(self.q1)
