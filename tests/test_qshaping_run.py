@@ -211,3 +211,19 @@ def test_release_fresh_adam_restarts_the_actor_optimizer_when_the_hold_ends(tmp_
     while tr.t < 264:  # t = 261 is the release; the actor steps on every second update
         tr.step()
     assert adam_steps() == (2 if fresh else shaped + 2)
+
+
+def test_q_filtered_anneal_trains_through_the_release(tmp_path):
+    """A run with the Q-filtered annealed pull gets through shaping, the hold and the release, and its actor
+    moves after the release (the filtered term and DPG both act)."""
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=200, n_states=300,
+                       actor_hold=30, q_filter=True, anneal_q_balance=2.5)
+    cfg = qs_config(shaping=sc, selection=None, steps=300, population=2)
+    tr = create(cfg, tmp_path / "f")
+    crash_training(tr, 221)
+    assert tr.actor_held() and tr.annealer() is not None
+    held = [p.detach().clone() for p in tr.agent.actor.parameters()]
+    while tr.t < 240:
+        tr.step()
+    assert not tr.actor_held()
+    assert not all(torch.equal(a, b) for a, b in zip(held, tr.agent.actor.parameters()))
