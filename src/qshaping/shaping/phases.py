@@ -102,7 +102,6 @@ class ShapingLosses:
             loss = loss * scale
         return loss
 
-
     def filtered_pull(self, generators: Sequence[np.random.Generator]) -> torch.Tensor:
         """The Q-filtered pull toward good actions (``losses.filtered_pull_loss``) on one minibatch: (P,)."""
         t = self.triples
