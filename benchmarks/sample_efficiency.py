@@ -12,7 +12,9 @@ right after shaping at that step instead (shaping uses no env steps).
 Usage (each run in its own run folder under --out, resumable):
   python benchmarks/sample_efficiency.py --task Pendulum-v1 --steps 20000 --seeds 2 [--population 4]
       [--variant mixed|sequential] [--anneal-steps N] [--actor-hold N] [--q-target literal|advantage]
-      [--no-q-shaping] [--methods td3 qshaping]
+      [--no-q-shaping] [--anneal-q] [--shape-at S ...] [--critic-layer-norm] [--methods td3 qshaping]
+      (release options: --hold-noise, --anneal-q-balance, --q-filter, --release-fresh-adam; see --help)
+An existing run folder is reused only if its config.json is the requested configuration.
 """
 
 from __future__ import annotations
