@@ -80,7 +80,7 @@ def level(tr: Trainer, n: int, ep_len: int) -> tuple[float, float]:
         obs, _ = env.reset(seed=tr.cfg.eval.seed + k)
         s0 = torch.from_numpy(obs.astype(np.float32)[None, None])
         with torch.no_grad():
-            qs.append(tr.agent.q_values(s0, tr.agent.policy(s0))[0].item())
+            qs.append(tr.agent.q1_value(s0, tr.agent.policy(s0)).item())
         g, disc = 0.0, 1.0
         for _ in range(ep_len):
             a = tr.agent.act(obs[None].astype(np.float32))[0]

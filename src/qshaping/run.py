@@ -266,15 +266,20 @@ class Trainer:
             self._stats.actor_loss.append(out["actor_loss"])
         return out
 
+    def _steps_since_shaping(self) -> Optional[int]:
+        """Steps since the latest shaping phase (None before the first one, or without shaping)."""
+        spec = self.state.get("anneal")
+        return None if spec is None or self.cfg.shaping is None else self.t - spec["start"]
+
     def actor_held(self) -> bool:
         """True for the first ``shaping.actor_hold`` updates after a shaping phase (critics learn, actor waits)."""
-        spec, sc = self.state.get("anneal"), self.cfg.shaping
-        return spec is not None and sc is not None and self.t - spec["start"] <= sc.actor_hold
+        since = self._steps_since_shaping()
+        return since is not None and since <= self.cfg.shaping.actor_hold
 
     def releasing_actor(self) -> bool:
         """True at the first update after the hold, the one where DPG resumes."""
-        spec, sc = self.state.get("anneal"), self.cfg.shaping
-        return spec is not None and sc is not None and self.t - spec["start"] == sc.actor_hold + 1
+        since = self._steps_since_shaping()
+        return since is not None and since == self.cfg.shaping.actor_hold + 1
 
     def annealer(self):
         """The annealed shaping terms of the latest shaping phase, or None (rebuilt after selection/resume)."""

@@ -88,12 +88,11 @@ class PopulationTD3(nn.Module):
         return [p for q in self.critics() for p in q.parameters()]
 
     def _make_optimizers(self) -> None:
-        fused = self.cfg.fused_adam
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.cfg.actor_lr, fused=fused)
-        self.critic_opt = torch.optim.Adam(self._critic_params(), lr=self.cfg.critic_lr, fused=fused)
+        self.reset_actor_optimizer()
+        self.critic_opt = torch.optim.Adam(self._critic_params(), lr=self.cfg.critic_lr, fused=self.cfg.fused_adam)
 
     def reset_actor_optimizer(self) -> None:
-        """Forget the actor's Adam moments and step count (the next step is Adam's first, bias-corrected)."""
+        """A fresh Adam for the actor: no moments, step count 0 (the next step is Adam's first, bias-corrected)."""
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.cfg.actor_lr, fused=self.cfg.fused_adam)
 
     def q_values(self, obs: torch.Tensor, actions: torch.Tensor, target: bool = False) -> list[torch.Tensor]:
@@ -101,6 +100,10 @@ class PopulationTD3(nn.Module):
         x = torch.cat([self.obs_scaler(obs), actions], dim=-1)
         nets = [self.q1_target, self.q2_target] if target else [self.q1, self.q2]
         return [q(x).squeeze(-1) for q in nets if q is not None]
+
+    def q1_value(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Q1(s, a) alone, (P, B): for the DPG loss and Q1-based scales, without a wasted Q2 forward pass."""
+        return self.q1(torch.cat([self.obs_scaler(obs), actions], dim=-1)).squeeze(-1)
 
     def policy(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
         """mu(s) in [-1, 1] for (P, B, obs_dim) observations."""
@@ -145,7 +148,7 @@ class PopulationTD3(nn.Module):
         for p in q1_params:
             p.requires_grad_(False)
         try:
-            q1 = self.q_values(obs, self.policy(obs))[0]
+            q1 = self.q1_value(obs, self.policy(obs))
         finally:
             for p in q1_params:
                 p.requires_grad_(True)

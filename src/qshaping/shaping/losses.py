@@ -53,8 +53,8 @@ def filtered_pull_loss(agent: PopulationTD3, good_s: torch.Tensor, good_a: torch
     """The Q-filtered pull per member (P,), and the fraction of good states where the filter lets it act (P,)."""
     mu = agent.policy(good_s)
     with torch.no_grad():
-        q_mu = agent.q_values(good_s, mu)[0]
-        on = (agent.q_values(good_s, good_a)[0] > q_mu).float()
+        q_mu = agent.q1_value(good_s, mu)
+        on = (agent.q1_value(good_s, good_a) > q_mu).float()
         scale = q_mu.abs().mean(dim=1) / alpha
     pull = (on * ((mu - good_a) ** 2).sum(dim=-1)).mean(dim=1)
     return scale * pull, on.mean(dim=1)

@@ -98,7 +98,7 @@ class ShapingLosses:
         loss = policy_shaping_loss(self.agent, gs, ga, bs, ba, c.lambda1, c.lambda2, c.bad_margin)
         if q_balance > 0:
             with torch.no_grad():
-                scale = self.agent.q_values(gs, self.agent.policy(gs))[0].abs().mean(dim=1) / q_balance
+                scale = self.agent.q1_value(gs, self.agent.policy(gs)).abs().mean(dim=1) / q_balance
             loss = loss * scale
         return loss
 
