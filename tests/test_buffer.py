@@ -54,3 +54,45 @@ def test_select_and_state_round_trip():
 def test_empty_buffer_refuses_to_sample():
     with pytest.raises(ValueError, match="empty"):
         PopulationReplayBuffer(1, 4, 1, 1).sample(2, [np.random.default_rng(0)])
+
+
+def add(buf, o, r, o2, term=0.0):
+    P = buf.n_members
+    buf.add(np.full((P, buf.obs_dim), o, np.float32), np.zeros((P, buf.act_dim), np.float32),
+            np.full(P, r, np.float32), np.full((P, buf.obs_dim), o2, np.float32), np.full(P, term, np.float32))
+
+
+def test_n_step_sums_rewards_and_stops_at_episode_ends():
+    """Episode A: 0 -> 1 -> 2 -> 3 truncated (the next episode starts at 10); episode B: 10 -> 11 -> 12
+    terminated; then 20 -> 21, the newest transition. Rewards are 1, 2, 4, ... so sums show which steps."""
+    gamma = 0.5
+    buf = PopulationReplayBuffer(1, capacity=20, obs_dim=2, act_dim=1)
+    for i, (o, o2, term) in enumerate([(0, 1, 0), (1, 2, 0), (2, 3, 0), (10, 11, 0), (11, 12, 1), (20, 21, 0)]):
+        add(buf, o, 2.0 ** i, o2, term)
+
+    class Fixed:  # draws every stored index once, in order
+        def integers(self, lo, hi, size):
+            return np.arange(size)
+
+    b = buf.sample(6, [Fixed()], n_step=3, gamma=gamma)
+    r = b["rewards"][0].tolist()
+    assert r == [1 + 0.5 * 2 + 0.25 * 4, 2 + 0.5 * 4, 4, 8 + 0.5 * 16, 16, 32]
+    assert b["discount"][0].tolist() == [0.125, 0.25, 0.5, 0.25, 0.5, 0.5]
+    assert b["next_obs"][0, :, 0].tolist() == [3, 3, 3, 12, 12, 21]
+    assert b["terminated"][0].tolist() == [0, 0, 0, 1, 1, 0]  # the bootstrap stops after the termination
+    assert b["obs"][0, :, 0].tolist() == [0, 1, 2, 10, 11, 20]
+    one = buf.sample(6, [Fixed()])
+    assert "discount" not in one and one["rewards"][0].tolist() == [1, 2, 4, 8, 16, 32]
+
+
+def test_n_step_does_not_run_across_the_ring_head():
+    """In a full ring the newest transition is followed by the oldest one: that is not a continuation."""
+    buf = PopulationReplayBuffer(1, capacity=4, obs_dim=1, act_dim=1)
+    for i in range(6):  # one long episode 0 -> 1 -> ... -> 6, the ring holds 2..5 with the head at 2
+        add(buf, i, 1.0, i + 1)
+    gens = [np.random.default_rng(0)]
+    b = buf.sample(64, gens, n_step=3, gamma=1.0)
+    steps = {int(o): float(r) for o, r in zip(b["obs"][0, :, 0], b["rewards"][0])}
+    assert steps == {2: 3.0, 3: 3.0, 4: 2.0, 5: 1.0}
+    with pytest.raises(ValueError, match="n_step"):
+        buf.sample(2, gens, n_step=0)

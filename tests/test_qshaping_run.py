@@ -106,9 +106,10 @@ def test_cli_ablation_flags_build_the_right_config():
     assert (cfg.shaping.q_shaping, cfg.shaping.policy_shaping, cfg.selection) == (False, False, None)
     cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q", "--anneal-q-balance", "2.5",
                                                     "--shape-at", "5000", "7500", "--hold-noise", "0.3",
-                                                    "--release-fresh-adam", "--q-filter"]))
+                                                    "--release-fresh-adam", "--q-filter", "--hold-n-step", "5"]))
     assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q, cfg.shaping.anneal_q_balance) == (0, True, 2.5)
     assert cfg.shaping.hold_noise == 0.3 and cfg.shaping.release_fresh_adam and cfg.shaping.q_filter
+    assert cfg.shaping.hold_n_step == 5 and cli.config_from_args(p.parse_args(base)).shaping.hold_n_step == 1
     assert cfg.shaping.at == (5000, 7500)
     assert cli.config_from_args(p.parse_args(base)).shaping.actor_hold == ShapingConfig().actor_hold
     td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100"]))
@@ -187,6 +188,26 @@ def test_hold_noise_widens_exploration_only_while_the_actor_is_held(tmp_path):
     assert tr.actor_held() and 0.27 < noise_std() < 0.33
     tr.t += 100  # past the hold
     assert not tr.actor_held() and 0.08 < noise_std() < 0.12  # back to td3.exploration_noise (0.1)
+
+
+def test_hold_n_step_targets_only_while_the_actor_is_held(tmp_path):
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=0, n_states=300,
+                       actor_hold=60, hold_n_step=5)
+    cfg = qs_config(shaping=sc, selection=None, steps=300, population=1)
+    tr = create(cfg, tmp_path / "n")
+    seen: dict[int, int] = {}
+    sample = tr.buffer.sample
+
+    def spy(batch_size, generators, n_step=1, gamma=0.99):
+        seen[tr.t] = (n_step, tr.actor_held())
+        assert gamma == cfg.td3.gamma
+        return sample(batch_size, generators, n_step, gamma)
+
+    tr.buffer.sample = spy
+    tr.train()
+    assert {t for t, (_, held) in seen.items() if held} == set(range(201, 261))  # the updates after shaping at 200
+    assert all(n == (5 if held else 1) for n, held in seen.values())
+    assert min(seen) < 200 and max(seen) == 300
 
 
 @pytest.mark.parametrize("fresh", [False, True])

@@ -121,6 +121,9 @@ class ShapingConfig:
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
+    # > 1: the critics' TD targets during the hold are n-step returns (the held policy's own data, so its
+    # value propagates n times faster than with one-step backups); 1: TD3's one-step targets throughout
+    hold_n_step: int = 1
     # When the hold ends, start the actor's Adam afresh (its moments were estimated on Eq. 2's small
     # gradients); tested on window-close, where it did not help (docs/shaping.md).
     release_fresh_adam: bool = False
@@ -139,7 +142,7 @@ class ShapingConfig:
                  f"shaping.q_target must be one of {self.Q_TARGETS}, got {self.q_target!r}")
         for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries"):
             _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("batch_size", "n_states", "samples"):
+        for name in ("batch_size", "n_states", "samples", "hold_n_step"):
             _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise"):
             v = getattr(self, name)

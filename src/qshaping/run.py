@@ -252,15 +252,16 @@ class Trainer:
 
     def td_update(self) -> dict[str, np.ndarray]:
         """One TD3 gradient step on each member's own replay minibatch (plus annealed shaping terms, if any)."""
-        batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer)
+        held = self.actor_held()
+        n_step = self.cfg.shaping.hold_n_step if held else 1
+        batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer, n_step, self.cfg.td3.gamma)
         critic_extra, actor_extra = None, None
         if self.releasing_actor() and self.cfg.shaping.release_fresh_adam:
             self.agent.reset_actor_optimizer()
         annealer = self.annealer()
         if annealer is not None:
             critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer)
-        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra,
-                                train_actor=not self.actor_held())
+        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra, train_actor=not held)
         self._stats.critic_loss.append(out["critic_loss"])
         if "actor_loss" in out:
             self._stats.actor_loss.append(out["actor_loss"])

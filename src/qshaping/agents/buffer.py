@@ -43,13 +43,38 @@ class PopulationReplayBuffer:
         self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, batch_size: int, generators: Sequence[np.random.Generator]) -> dict[str, torch.Tensor]:
-        """One minibatch per member, indices drawn from that member's generator; tensors of shape (P, B, ...)."""
+    def sample(self, batch_size: int, generators: Sequence[np.random.Generator], n_step: int = 1,
+               gamma: float = 0.99) -> dict[str, torch.Tensor]:
+        """One minibatch per member, indices drawn from that member's generator; tensors of shape (P, B, ...).
+
+        ``n_step > 1`` (same indices) turns each sample into an n-step one: ``rewards`` becomes
+        ``sum_{k<m} gamma^k r_{t+k}``, ``next_obs`` / ``terminated`` those of step ``t+m-1``, and an extra
+        ``discount`` field holds ``gamma^m``, so the TD target is ``rewards + discount * (1 - terminated) * Q'``.
+        ``m <= n`` stops early at a termination, at an episode's end (the next stored transition does not
+        start where this one ended: time-limit truncation) and at the newest transition.
+        """
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
+        if n_step < 1:
+            raise ValueError(f"n_step must be >= 1, got {n_step}")
         idx = np.stack([g.integers(0, self.size, size=batch_size) for g in generators])
         rows = np.arange(self.n_members)[:, None]
-        return {name: torch.from_numpy(getattr(self, name)[rows, idx]) for name in FIELDS}
+        if n_step == 1:
+            return {name: torch.from_numpy(getattr(self, name)[rows, idx]) for name in FIELDS}
+        ret = self.rewards[rows, idx].copy()
+        disc = np.full(idx.shape, gamma, np.float32)  # gamma^m for the m steps summed so far
+        last = idx  # the newest transition summed so far
+        alive = self.terminated[rows, idx] == 0
+        for k in range(1, n_step):
+            j = (idx + k) % self.capacity
+            ok = alive & (j != self.pos) & np.all(self.obs[rows, j] == self.next_obs[rows, last], axis=-1)
+            ret = np.where(ok, ret + disc * self.rewards[rows, j], ret)
+            disc = np.where(ok, disc * np.float32(gamma), disc)
+            last = np.where(ok, j, last)
+            alive = ok & (self.terminated[rows, j] == 0)
+        out = {"obs": self.obs[rows, idx], "actions": self.actions[rows, idx], "rewards": ret,
+               "next_obs": self.next_obs[rows, last], "terminated": self.terminated[rows, last], "discount": disc}
+        return {name: torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)) for name, v in out.items()}
 
     def states(self, member: int) -> np.ndarray:
         """All observations stored for one member, oldest first (e.g. to hand to a heuristic program)."""

@@ -132,7 +132,9 @@ class PopulationTD3(nn.Module):
                 next_a = (next_a + eps).clamp(-1.0, 1.0)
             # Clipped double Q: y = r + gamma * (1 - terminated) * min_i Q'_i(s', a')
             next_q = torch.stack(self.q_values(batch["next_obs"], next_a, target=True)).min(dim=0).values
-            y = batch["rewards"] + cfg.gamma * (1.0 - batch["terminated"]) * next_q
+            # (an n-step batch carries its own discount gamma^m and its rewards summed over the m steps)
+            discount = batch["discount"] if "discount" in batch else cfg.gamma
+            y = batch["rewards"] + discount * (1.0 - batch["terminated"]) * next_q
         qs = self.q_values(batch["obs"], batch["actions"])
         # L(theta_i) = E[(Q_i(s, a) - y)^2], a mean per member, summed over critics
         loss = sum(((q - y) ** 2).mean(dim=1) for q in qs)
