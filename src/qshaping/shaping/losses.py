@@ -27,6 +27,8 @@ loss's scale whatever the task's rewards.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 
 from qshaping.agents.td3 import PopulationTD3
@@ -38,9 +40,13 @@ def q_shaping_loss(agent: PopulationTD3, states: torch.Tensor, actions: torch.Te
 
 
 def policy_shaping_loss(agent: PopulationTD3, good_s: torch.Tensor, good_a: torch.Tensor, bad_s: torch.Tensor,
-                        bad_a: torch.Tensor, lambda1: float, lambda2: float, margin: float) -> torch.Tensor:
-    """Eq. 2 with the clipped push-away term, per member (P,). Inputs (P, B, .); bad may be empty (B=0)."""
-    pull = ((agent.policy(good_s) - good_a) ** 2).sum(dim=-1).mean(dim=1)
+                        bad_a: torch.Tensor, lambda1: float, lambda2: float, margin: float,
+                        mu_good: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """Eq. 2 with the clipped push-away term, per member (P,). Inputs (P, B, .); bad may be empty (B=0).
+
+    ``mu_good``: ``agent.policy(good_s)`` if the caller has already computed it (with its graph)."""
+    mu_good = agent.policy(good_s) if mu_good is None else mu_good
+    pull = ((mu_good - good_a) ** 2).sum(dim=-1).mean(dim=1)
     loss = lambda1 * pull
     if bad_s.shape[1] > 0 and lambda2 > 0:
         d2 = ((agent.policy(bad_s) - bad_a) ** 2).sum(dim=-1)

@@ -95,10 +95,11 @@ class ShapingLosses:
             bs = torch.zeros(self.agent.n_members, 0, t.good_s.shape[1])
             ba = torch.zeros(self.agent.n_members, 0, t.good_a.shape[1])
         c = self.cfg
-        loss = policy_shaping_loss(self.agent, gs, ga, bs, ba, c.lambda1, c.lambda2, c.bad_margin)
+        mu = self.agent.policy(gs)
+        loss = policy_shaping_loss(self.agent, gs, ga, bs, ba, c.lambda1, c.lambda2, c.bad_margin, mu_good=mu)
         if q_balance > 0:
             with torch.no_grad():
-                scale = self.agent.q1_value(gs, self.agent.policy(gs)).abs().mean(dim=1) / q_balance
+                scale = self.agent.q1_value(gs, mu.detach()).abs().mean(dim=1) / q_balance
             loss = loss * scale
         return loss
 
