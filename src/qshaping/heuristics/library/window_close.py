@@ -1,4 +1,4 @@
-"""Heuristic for window-close. Provenance: hand-written reference program by the qshaping developers (not LLM output), 2026-12-12."""
+"""Heuristic for window-close. Provenance: hand-written reference program by the qshaping developers (not LLM output), 2026-12-12; waypoint switches made continuous 2026-12-13 (docs/heuristics.md)."""
 import numpy as np
 # Allowed imports: numpy, math, random, itertools, functools, collections, dataclasses, typing.
 # No file, network or process access; no attribute names that start with "_" (except __init__).
@@ -11,22 +11,30 @@ ACT_DIM = 4
 # obs[7:11] = its quaternion, obs[11:18] = unused padding, obs[18:36] = the previous frame's obs[0:18],
 # obs[36:39] = goal xyz. action = (dx, dy, dz) hand displacement (x100 = cm, about 4 mm per step at full scale)
 # and the gripper (+1 closes, -1 opens), all in [-1, 1]. Reward 0..10 per step, 500 steps, info["success"].
-# Plan: bring the hand level with the handle on its +x side (x + 0.05), then, once level with it and right of it, push along -x (the window closes towards -x).
+# Plan: travel in a lane 8 cm to the -y side of the handle until the hand is past it in x, come level with it
+# on its +x side, then push along -x (the window closes towards -x). Every switch is a continuous blend, so
+# that nearby states get nearby actions: an actor fitted to labels that jump between opposite actions on
+# states a millimetre apart learns their average, which here is standing still.
 GAIN = 12.0          # action per metre of position error (saturates beyond 1 / GAIN)
 Q_GOOD = 300.0
 Q_BAD = 150.0
 MAX_GIVEN = 1500
+SIDE = 0.04          # contact point: this far on the handle's +x side
+LANE = 0.08          # approach lane: this far on the handle's -y side
+ALIGN = 0.015        # y/z misalignment (m) at which the push has faded to exp(-1)
 
 
 def _waypoint(s):
     """Where the hand should go next and how the gripper should be, for each state (vectorised)."""
-    hand, obj, goal = s[:, 0:3], s[:, 4:7], s[:, 36:39]
-    side = obj + np.array([0.05, 0.0, 0.0])
-    level = (np.absolute(hand[:, 1] - obj[:, 1]) < 0.02) & (np.absolute(hand[:, 2] - obj[:, 2]) < 0.02)
-    push = level & (hand[:, 0] > obj[:, 0] + 0.01) & (hand[:, 0] < obj[:, 0] + 0.08)
-    target = side.copy()
-    target[:, 0] = np.where(push, obj[:, 0] - 0.25, side[:, 0])
-    target[:, 1] = np.where(level | (hand[:, 0] > obj[:, 0] + 0.03), obj[:, 1], obj[:, 1] - 0.08)
+    hand, obj = s[:, 0:3], s[:, 4:7]
+    d = hand - obj
+    lane = np.clip(-d[:, 0] / 0.03, 0.0, 1.0)            # 1 while the hand is on the handle's -x side
+    ahead = np.clip((d[:, 0] + 0.005) / 0.015, 0.0, 1.0)  # 1 once the hand is on its +x side
+    level = np.exp(-(d[:, 1] ** 2 + d[:, 2] ** 2) / ALIGN ** 2)
+    push = ahead * level
+    target = obj.copy()
+    target[:, 0] = obj[:, 0] + SIDE - push * 0.30
+    target[:, 1] = obj[:, 1] - LANE * lane
     grip = np.ones(len(s))
     return target, grip
 
