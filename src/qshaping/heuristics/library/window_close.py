@@ -1,4 +1,5 @@
-"""Heuristic for window-close. Provenance: hand-written reference program by the qshaping developers (not LLM output), 2026-12-12; waypoint switches made continuous 2026-12-13 (docs/heuristics.md)."""
+"""Heuristic for window-close. Provenance: hand-written reference program by the qshaping developers (not LLM output), 2026-12-12."""
+# Revised by the qshaping developers 2026-12-13: the waypoint switches are continuous blends (docs/heuristics.md).
 import numpy as np
 # Allowed imports: numpy, math, random, itertools, functools, collections, dataclasses, typing.
 # No file, network or process access; no attribute names that start with "_" (except __init__).
