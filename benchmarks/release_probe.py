@@ -14,7 +14,8 @@ default: the best MetaWorld setting in docs/benchmarks.md), then, each from a fr
 
 Usage:
   python benchmarks/release_probe.py --task window-close --seed 0 [--out DIR] [--after 7500]
-      [--frozen-steps 100 300 1250] [--lr-scales 1 0.1] [--calibrate 2000] [--hold-n-step N]
+      [--frozen-steps 100 300 1250] [--lr-scales 1 0.1] [--calibrate 2000]
+      [--window-n-step N] [--window-policy-delay K]
 Episodes must have a fixed length (``--episode-length``, 500 on MetaWorld) for the return calibration.
 """
 
@@ -43,7 +44,7 @@ def release_checkpoint(args: argparse.Namespace) -> Path:
     run has (``train(until=...)`` stops at the release)."""
     release = max(args.shape_at) + args.actor_hold
     sc = ShapingConfig(at=tuple(args.shape_at), q_shaping=args.q_shaping, actor_hold=args.actor_hold,
-                       hold_n_step=args.hold_n_step)
+                       window_n_step=args.window_n_step, window_policy_delay=args.window_policy_delay)
     cfg = RunConfig(task=args.task, method="qshaping", steps=release + args.after, seed=args.seed, population=1,
                     td3=TD3Config(), eval=EvalConfig(every=5_000, episodes=args.eval_episodes), shaping=sc)
     out = Path(args.out or f"benchmarks/results/release-probe-{args.task}-{args.seed}") / "run"
@@ -161,8 +162,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--shape-at", type=int, nargs="+", default=[5_000, 7_500, 10_000, 12_500])
     ap.add_argument("--actor-hold", type=int, default=ShapingConfig().actor_hold)
-    ap.add_argument("--hold-n-step", type=int, default=ShapingConfig().hold_n_step,
-                    help="n-step TD targets during the hold (1: TD3's one-step)")
+    ap.add_argument("--window-n-step", type=int, default=ShapingConfig().window_n_step,
+                    help="n-step TD targets in the post-shaping window (1: TD3's one-step)")
+    ap.add_argument("--window-policy-delay", type=int, default=ShapingConfig().window_policy_delay,
+                    help="policy delay in the post-shaping window after the hold (0: TD3's)")
     ap.add_argument("--q-shaping", action="store_true", help="keep Eq. 1 (default: off, as in the best MetaWorld runs)")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--episode-length", type=int, default=500)

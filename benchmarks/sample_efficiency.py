@@ -13,7 +13,7 @@ Usage (each run in its own run folder under --out, resumable):
   python benchmarks/sample_efficiency.py --task Pendulum-v1 --steps 20000 --seeds 2 [--population 4]
       [--variant mixed|sequential] [--anneal-steps N] [--actor-hold N] [--q-target literal|advantage]
       [--no-q-shaping] [--anneal-q] [--shape-at S ...] [--critic-layer-norm] [--methods td3 qshaping]
-      (release options: --hold-noise, --hold-n-step, --anneal-q-balance, --q-filter, --release-fresh-adam; see --help)
+      (release options: --hold-noise, --window-n-step, --window-policy-delay, --anneal-q-balance, --q-filter, --release-fresh-adam; see --help)
 An existing run folder is reused only if its config.json is the requested configuration.
 """
 
@@ -45,7 +45,8 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                                 sync_targets=not args.no_sync, actor_hold=args.actor_hold,
                                 q_shaping=not args.no_q_shaping, anneal_q=args.anneal_q,
                                 anneal_q_balance=args.anneal_q_balance, hold_noise=args.hold_noise,
-                                hold_n_step=args.hold_n_step, release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
+                                window_n_step=args.window_n_step,
+                                window_policy_delay=args.window_policy_delay, release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                     population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts,
@@ -86,8 +87,10 @@ def main() -> None:
                     help="updates after shaping that move the critics only")
     ap.add_argument("--hold-noise", type=float, default=ShapingConfig().hold_noise,
                     help="exploration noise while the actor is held (0: the TD3 default)")
-    ap.add_argument("--hold-n-step", type=int, default=ShapingConfig().hold_n_step,
-                    help="n-step TD targets while the actor is held (1: TD3's one-step)")
+    ap.add_argument("--window-n-step", type=int, default=ShapingConfig().window_n_step,
+                    help="n-step TD targets in the post-shaping window (1: TD3's one-step)")
+    ap.add_argument("--window-policy-delay", type=int, default=ShapingConfig().window_policy_delay,
+                    help="policy delay in the post-shaping window after the hold (0: TD3's)")
     ap.add_argument("--release-fresh-adam", action="store_true", help="restart the actor's Adam when the hold ends")
     ap.add_argument("--q-filter", action="store_true",
                     help="annealed pull toward good actions only where the critic prefers them (with --anneal-q-balance)")
@@ -109,7 +112,8 @@ def main() -> None:
     print(f"{args.task}: {args.steps} steps, K={args.seeds} reported agents, Q-shaping P={args.population}, "
           f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
           f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping} anneal_q={args.anneal_q} "
-          f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} hold_n_step={args.hold_n_step} "
+          f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} window_n_step={args.window_n_step} "
+          f"window_policy_delay={args.window_policy_delay} "
           f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter} "
           f"critic_layer_norm={args.critic_layer_norm}",
           flush=True)

@@ -9,7 +9,8 @@ import pytest
 from conftest import Crash, crash_training, tiny_config
 
 from qshaping import cli, methods
-from qshaping.config import SelectionConfig, ShapingConfig
+from qshaping.agents.td3 import PopulationTD3
+from qshaping.config import SelectionConfig, ShapingConfig, TD3Config
 from qshaping.heuristics.library import library_path
 from qshaping.methods import HEURISTIC_DIR, event_log, events_for, store_program
 from qshaping.run import Trainer, read_metrics
@@ -106,10 +107,13 @@ def test_cli_ablation_flags_build_the_right_config():
     assert (cfg.shaping.q_shaping, cfg.shaping.policy_shaping, cfg.selection) == (False, False, None)
     cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q", "--anneal-q-balance", "2.5",
                                                     "--shape-at", "5000", "7500", "--hold-noise", "0.3",
-                                                    "--release-fresh-adam", "--q-filter", "--hold-n-step", "5"]))
+                                                    "--release-fresh-adam", "--q-filter", "--window-n-step", "5",
+                                                    "--window-policy-delay", "8"]))
     assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q, cfg.shaping.anneal_q_balance) == (0, True, 2.5)
     assert cfg.shaping.hold_noise == 0.3 and cfg.shaping.release_fresh_adam and cfg.shaping.q_filter
-    assert cfg.shaping.hold_n_step == 5 and cli.config_from_args(p.parse_args(base)).shaping.hold_n_step == 1
+    assert (cfg.shaping.window_n_step, cfg.shaping.window_policy_delay) == (5, 8)
+    default = cli.config_from_args(p.parse_args(base)).shaping
+    assert (default.window_n_step, default.window_policy_delay) == (1, 0)
     assert cfg.shaping.at == (5000, 7500)
     assert cli.config_from_args(p.parse_args(base)).shaping.actor_hold == ShapingConfig().actor_hold
     td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100"]))
@@ -190,24 +194,45 @@ def test_hold_noise_widens_exploration_only_while_the_actor_is_held(tmp_path):
     assert not tr.actor_held() and 0.08 < noise_std() < 0.12  # back to td3.exploration_noise (0.1)
 
 
-def test_hold_n_step_targets_only_while_the_actor_is_held(tmp_path):
-    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=0, n_states=300,
-                       actor_hold=60, hold_n_step=5)
-    cfg = qs_config(shaping=sc, selection=None, steps=300, population=1)
+def test_window_n_step_and_policy_delay_only_in_the_post_shaping_window(tmp_path):
+    """Shaping at 200, hold 60, anneal 100: n-step targets for updates 201..300 (the window), the window's
+    policy delay for 261..300 (after the hold), TD3's one-step targets and delay before and after."""
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=100, n_states=300,
+                       actor_hold=60, window_n_step=5, window_policy_delay=8)
+    cfg = qs_config(shaping=sc, selection=None, steps=400, population=1)
     tr = create(cfg, tmp_path / "n")
-    seen: dict[int, int] = {}
-    sample = tr.buffer.sample
+    seen: dict[int, tuple] = {}  # step -> (n_step of the TD3 update's minibatch, its policy delay)
+    sample, update = tr.buffer.sample, tr.agent.update
 
-    def spy(batch_size, generators, n_step=1, gamma=0.99):
-        seen[tr.t] = (n_step, tr.actor_held())
+    def spy_sample(batch_size, generators, n_step=1, gamma=0.99):
         assert gamma == cfg.td3.gamma
+        spy_sample.n_step = n_step
         return sample(batch_size, generators, n_step, gamma)
 
-    tr.buffer.sample = spy
+    def spy_update(*args, policy_delay=None, **kw):
+        seen[tr.t] = (spy_sample.n_step, policy_delay)
+        return update(*args, policy_delay=policy_delay, **kw)
+
+    tr.buffer.sample, tr.agent.update = spy_sample, spy_update
     tr.train()
-    assert {t for t, (_, held) in seen.items() if held} == set(range(201, 261))  # the updates after shaping at 200
-    assert all(n == (5 if held else 1) for n, held in seen.values())
-    assert min(seen) < 200 and max(seen) == 300
+    assert min(seen) < 200 and max(seen) == 400
+    for t, got in seen.items():
+        want = (5, 8) if 261 <= t <= 300 else (5, None) if 201 <= t <= 300 else (1, None)
+        assert got == want, (t, got)
+
+
+def test_policy_delay_override_moves_the_actor_every_kth_update():
+    ag = PopulationTD3(TD3Config(hidden=(8,), learning_starts=0), 3, 1, [torch.Generator().manual_seed(0)],
+                       np.full(3, -1.0), np.full(3, 1.0))
+    rng = np.random.default_rng(0)
+    batch = {"obs": torch.randn(1, 16, 3), "actions": torch.rand(1, 16, 1) * 2 - 1, "rewards": torch.randn(1, 16),
+             "next_obs": torch.randn(1, 16, 3), "terminated": torch.zeros(1, 16)}
+    moved = []
+    for _ in range(16):
+        before = [p.detach().clone() for p in ag.actor.parameters()]
+        ag.update(batch, [torch.Generator().manual_seed(int(rng.integers(1 << 30)))], policy_delay=8)
+        moved.append(not all(torch.equal(a, b) for a, b in zip(before, ag.actor.parameters())))
+    assert [i + 1 for i, m in enumerate(moved) if m] == [8, 16]
 
 
 @pytest.mark.parametrize("fresh", [False, True])

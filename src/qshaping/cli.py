@@ -80,8 +80,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="updates after each shaping phase that train the critics only (actor held)")
     g.add_argument("--hold-noise", type=float, default=None,
                    help="exploration noise while the actor is held (default: the TD3 exploration noise)")
-    g.add_argument("--hold-n-step", type=int, default=None, metavar="N",
-                   help="n-step TD targets for the critics while the actor is held (default 1: TD3's one-step)")
+    g.add_argument("--window-n-step", type=int, default=None, metavar="N",
+                   help="n-step TD targets in the post-shaping window (hold + anneal; default 1: one-step)")
+    g.add_argument("--window-policy-delay", type=int, default=None, metavar="K",
+                   help="TD3 policy delay in the post-shaping window after the hold (default: td3's)")
     g.add_argument("--q-filter", action="store_true", default=None,
                    help="the annealed actor term pulls toward good actions only where the critic prefers them "
                         "(needs --anneal-q-balance ALPHA)")
@@ -115,7 +117,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "q_target": args.q_target, "anneal_steps": args.anneal_steps,
                 "actor_hold": args.actor_hold, "anneal_q": args.anneal_q,
                 "anneal_q_balance": args.anneal_q_balance, "hold_noise": args.hold_noise,
-                "hold_n_step": args.hold_n_step, "release_fresh_adam": args.release_fresh_adam,
+                "window_n_step": args.window_n_step,
+                "window_policy_delay": args.window_policy_delay, "release_fresh_adam": args.release_fresh_adam,
                 "q_filter": args.q_filter, "lambda1": args.lambda1,
                 "lambda2": args.lambda2}
         shaping = ShapingConfig(**{k: v for k, v in over.items() if v is not None},

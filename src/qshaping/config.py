@@ -121,9 +121,13 @@ class ShapingConfig:
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
-    # > 1: the critics' TD targets during the hold are n-step returns (the held policy's own data, so its
-    # value propagates n times faster than with one-step backups); 1: TD3's one-step targets throughout
-    hold_n_step: int = 1
+    # The post-shaping window: the first max(actor_hold, anneal_steps) updates after each shaping phase.
+    # window_n_step > 1: the critics' TD targets in the window are n-step returns (the shaped policy's own
+    # data, so its value propagates n times faster than with one-step backups); 1: TD3's one-step targets.
+    window_n_step: int = 1
+    # window_policy_delay > 0: TD3's policy delay (the actor and the targets move every k-th update) in the
+    # window once the hold is over, so the critics track the released actor; 0: td3.policy_delay throughout.
+    window_policy_delay: int = 0
     # When the hold ends, start the actor's Adam afresh (its moments were estimated on Eq. 2's small
     # gradients); tested on window-close, where it did not help (docs/shaping.md).
     release_fresh_adam: bool = False
@@ -140,9 +144,9 @@ class ShapingConfig:
         _require(self.q_mode in self.Q_MODES, f"shaping.q_mode must be one of {self.Q_MODES}, got {self.q_mode!r}")
         _require(self.q_target in self.Q_TARGETS,
                  f"shaping.q_target must be one of {self.Q_TARGETS}, got {self.q_target!r}")
-        for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries"):
+        for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries", "window_policy_delay"):
             _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("batch_size", "n_states", "samples", "hold_n_step"):
+        for name in ("batch_size", "n_states", "samples", "window_n_step"):
             _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise"):
             v = getattr(self, name)

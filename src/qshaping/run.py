@@ -252,8 +252,10 @@ class Trainer:
 
     def td_update(self) -> dict[str, np.ndarray]:
         """One TD3 gradient step on each member's own replay minibatch (plus annealed shaping terms, if any)."""
-        held = self.actor_held()
-        n_step = self.cfg.shaping.hold_n_step if held else 1
+        held, window = self.actor_held(), self.in_shaping_window()
+        sh = self.cfg.shaping
+        n_step = sh.window_n_step if window else 1
+        delay = sh.window_policy_delay if window and not held and sh.window_policy_delay > 0 else None
         batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer, n_step, self.cfg.td3.gamma)
         critic_extra, actor_extra = None, None
         if self.releasing_actor() and self.cfg.shaping.release_fresh_adam:
@@ -261,7 +263,8 @@ class Trainer:
         annealer = self.annealer()
         if annealer is not None:
             critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer)
-        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra, train_actor=not held)
+        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra, train_actor=not held,
+                                policy_delay=delay)
         self._stats.critic_loss.append(out["critic_loss"])
         if "actor_loss" in out:
             self._stats.actor_loss.append(out["actor_loss"])
@@ -276,6 +279,11 @@ class Trainer:
         """True for the first ``shaping.actor_hold`` updates after a shaping phase (critics learn, actor waits)."""
         since = self._steps_since_shaping()
         return since is not None and since <= self.cfg.shaping.actor_hold
+
+    def in_shaping_window(self) -> bool:
+        """True for the first ``max(actor_hold, anneal_steps)`` updates after a shaping phase (hold included)."""
+        since = self._steps_since_shaping()
+        return since is not None and since <= max(self.cfg.shaping.actor_hold, self.cfg.shaping.anneal_steps)
 
     def releasing_actor(self) -> bool:
         """True at the first update after the hold, the one where DPG resumes."""

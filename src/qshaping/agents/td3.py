@@ -159,13 +159,13 @@ class PopulationTD3(nn.Module):
     def update(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator],
                critic_extra: Optional[Callable[[], torch.Tensor]] = None,
                actor_extra: Optional[Callable[[], torch.Tensor]] = None,
-               train_actor: bool = True) -> dict[str, np.ndarray]:
+               train_actor: bool = True, policy_delay: Optional[int] = None) -> dict[str, np.ndarray]:
         """One TD3 gradient step for every member; the actor and targets move every ``policy_delay`` steps.
 
         ``critic_extra``/``actor_extra`` return extra per-member losses (P,) added to the TD3 losses
         (used to keep shaping terms in the loss for a while after a shaping phase). ``train_actor=False``
         holds the actor still (the critics and all targets still move): the critics then evaluate the
-        current policy by TD alone.
+        current policy by TD alone. ``policy_delay`` overrides ``cfg.policy_delay`` for this step.
         """
         cfg = self.cfg
         critic_loss, q1 = self.critic_loss(batch, noise_generators)
@@ -175,7 +175,7 @@ class PopulationTD3(nn.Module):
         self.critic_opt.step()
         self.n_updates += 1
         out = {"critic_loss": critic_loss.detach().numpy(), "q1_mean": q1.detach().mean(dim=1).numpy()}
-        if self.n_updates % cfg.policy_delay == 0:
+        if self.n_updates % (policy_delay or cfg.policy_delay) == 0:
             if train_actor:
                 actor_loss = self.actor_loss(batch["obs"])
                 total = actor_loss if actor_extra is None else actor_loss + actor_extra()
