@@ -163,7 +163,7 @@ def main() -> None:
     ap.add_argument("--shape-at", type=int, nargs="+", default=[5_000, 7_500, 10_000, 12_500])
     ap.add_argument("--actor-hold", type=int, default=ShapingConfig().actor_hold)
     ap.add_argument("--window-n-step", type=int, default=ShapingConfig().window_n_step,
-                    help="n-step TD targets in the post-shaping window (1: TD3's one-step)")
+                    help="n-step TD targets in the post-shaping window (0: TD3's one-step)")
     ap.add_argument("--window-policy-delay", type=int, default=ShapingConfig().window_policy_delay,
                     help="policy delay in the post-shaping window after the hold (0: TD3's)")
     ap.add_argument("--q-shaping", action="store_true", help="keep Eq. 1 (default: off, as in the best MetaWorld runs)")

@@ -12,7 +12,8 @@ right after shaping at that step instead (shaping uses no env steps).
 Usage (each run in its own run folder under --out, resumable):
   python benchmarks/sample_efficiency.py --task Pendulum-v1 --steps 20000 --seeds 2 [--population 4]
       [--variant mixed|sequential] [--anneal-steps N] [--actor-hold N] [--q-target literal|advantage]
-      [--no-q-shaping] [--anneal-q] [--shape-at S ...] [--critic-layer-norm] [--methods td3 qshaping]
+      [--no-q-shaping] [--anneal-q] [--shape-at S ...] [--critic-layer-norm] [--n-step N] [--policy-delay K]
+      [--methods td3 qshaping]
       (release options: --hold-noise, --window-n-step, --window-policy-delay, --anneal-q-balance, --q-filter, --release-fresh-adam; see --help)
 An existing run folder is reused only if its config.json is the requested configuration.
 """
@@ -50,7 +51,8 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                     population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts,
-                                               critic_layer_norm=args.critic_layer_norm),
+                                               critic_layer_norm=args.critic_layer_norm, n_step=args.n_step,
+                                               policy_delay=args.policy_delay),
                     eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes),
                     shaping=shaping, selection=selection)
     run_dir = out / method
@@ -88,7 +90,7 @@ def main() -> None:
     ap.add_argument("--hold-noise", type=float, default=ShapingConfig().hold_noise,
                     help="exploration noise while the actor is held (0: the TD3 default)")
     ap.add_argument("--window-n-step", type=int, default=ShapingConfig().window_n_step,
-                    help="n-step TD targets in the post-shaping window (1: TD3's one-step)")
+                    help="n-step TD targets in the post-shaping window (0: --n-step)")
     ap.add_argument("--window-policy-delay", type=int, default=ShapingConfig().window_policy_delay,
                     help="policy delay in the post-shaping window after the hold (0: TD3's)")
     ap.add_argument("--release-fresh-adam", action="store_true", help="restart the actor's Adam when the hold ends")
@@ -100,6 +102,8 @@ def main() -> None:
                     help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC balance; 0: off)")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     ap.add_argument("--critic-layer-norm", action="store_true", help="LayerNorm critics, for TD3 and Q-shaping alike")
+    ap.add_argument("--n-step", type=int, default=TD3Config().n_step, help="n-step TD targets, for both methods")
+    ap.add_argument("--policy-delay", type=int, default=TD3Config().policy_delay, help="TD3 policy delay, for both")
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--methods", nargs="+", default=["td3", "qshaping"])
@@ -115,7 +119,7 @@ def main() -> None:
           f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} window_n_step={args.window_n_step} "
           f"window_policy_delay={args.window_policy_delay} "
           f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter} "
-          f"critic_layer_norm={args.critic_layer_norm}",
+          f"critic_layer_norm={args.critic_layer_norm} n_step={args.n_step} policy_delay={args.policy_delay}",
           flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     curves = {m: run_curves(d) for m, d in dirs.items()}

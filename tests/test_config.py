@@ -19,7 +19,8 @@ def test_round_trip_through_json(tmp_path):
     ({"seed": -1}, "seed"), ({"td3": {"gamma": 1.5}}, "td3.gamma"), ({"td3": {"tau": 0}}, "td3.tau"),
     ({"td3": {"hidden": []}}, "td3.hidden"), ({"eval": {"every": 0}}, "eval.every"),
     ({"td3": {"policy_delay": 0}}, "td3.policy_delay"),
-    ({"method": "qshaping", "shaping": {"window_n_step": 0}}, "shaping.window_n_step"),
+    ({"method": "qshaping", "shaping": {"window_n_step": -1}}, "shaping.window_n_step"),
+    ({"td3": {"n_step": 0}}, "td3.n_step"),
     ({"method": "qshaping", "shaping": {"window_policy_delay": -1}}, "shaping.window_policy_delay"),
 ])
 def test_bad_values_are_refused_with_the_field_named(bad, field):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import torch
 import pytest
@@ -113,10 +112,12 @@ def test_cli_ablation_flags_build_the_right_config():
     assert cfg.shaping.hold_noise == 0.3 and cfg.shaping.release_fresh_adam and cfg.shaping.q_filter
     assert (cfg.shaping.window_n_step, cfg.shaping.window_policy_delay) == (5, 8)
     default = cli.config_from_args(p.parse_args(base)).shaping
-    assert (default.window_n_step, default.window_policy_delay) == (1, 0)
+    assert (default.window_n_step, default.window_policy_delay) == (0, 0)
     assert cfg.shaping.at == (5000, 7500)
     assert cli.config_from_args(p.parse_args(base)).shaping.actor_hold == ShapingConfig().actor_hold
-    td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100"]))
+    td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100",
+                                             "--n-step", "3"]))
+    assert td3.td3.n_step == 3 and cli.config_from_args(p.parse_args(base)).td3.n_step == 1
     assert td3.method == "td3" and td3.shaping is None and td3.selection.keep == 2
 
 
@@ -273,3 +274,24 @@ def test_q_filtered_anneal_trains_through_the_release(tmp_path):
         tr.step()
     assert not tr.actor_held()
     assert not all(torch.equal(a, b) for a, b in zip(held, tr.agent.actor.parameters()))
+
+
+def test_td3_n_step_is_used_outside_the_window_and_the_window_can_override_it(tmp_path):
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=0, n_states=300,
+                       actor_hold=60, window_n_step=7)
+    cfg = qs_config(shaping=sc, selection=None, steps=300, population=1, td3={"n_step": 3})
+    tr = create(cfg, tmp_path / "n")
+    seen: dict[int, int] = {}
+    sample, update = tr.buffer.sample, tr.agent.update
+
+    def spy_sample(batch_size, generators, n_step=1, gamma=0.99):
+        spy_sample.n_step = n_step
+        return sample(batch_size, generators, n_step, gamma)
+
+    def spy_update(*args, **kw):
+        seen[tr.t] = spy_sample.n_step
+        return update(*args, **kw)
+
+    tr.buffer.sample, tr.agent.update = spy_sample, spy_update
+    tr.train()
+    assert all(n == (7 if 201 <= t <= 260 else 3) for t, n in seen.items())

@@ -60,6 +60,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--learning-starts", type=int, default=None)
     p.add_argument("--critic-layer-norm", action="store_true", default=None,
                    help="LayerNorm after the critics' hidden layers (every method alike)")
+    p.add_argument("--n-step", type=int, default=None, help="n-step TD targets (every method alike; default 1)")
     p.add_argument("--eval-every", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--checkpoint-every", type=int, default=0)
@@ -81,7 +82,7 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--hold-noise", type=float, default=None,
                    help="exploration noise while the actor is held (default: the TD3 exploration noise)")
     g.add_argument("--window-n-step", type=int, default=None, metavar="N",
-                   help="n-step TD targets in the post-shaping window (hold + anneal; default 1: one-step)")
+                   help="n-step TD targets in the post-shaping window (hold + anneal; default: --n-step)")
     g.add_argument("--window-policy-delay", type=int, default=None, metavar="K",
                    help="TD3 policy delay in the post-shaping window after the hold (default: td3's)")
     g.add_argument("--q-filter", action="store_true", default=None,
@@ -103,7 +104,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     task = get_task(args.task)  # unknown tasks fail here, before anything is created
     td3_over = {k: v for k, v in {"hidden": tuple(args.hidden) if args.hidden else None,
                                   "batch_size": args.batch_size, "learning_starts": args.learning_starts,
-                                  "critic_layer_norm": args.critic_layer_norm}.items()
+                                  "critic_layer_norm": args.critic_layer_norm, "n_step": args.n_step}.items()
                 if v is not None}
     td3 = TD3Config.ddpg(**td3_over) if args.method == "ddpg" else TD3Config(**td3_over)
     ev = EvalConfig(**{k: v for k, v in {"every": args.eval_every, "episodes": args.eval_episodes}.items()

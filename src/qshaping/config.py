@@ -40,6 +40,8 @@ class TD3Config:
     target_policy_noise: float = 0.2
     target_noise_clip: float = 0.5
     policy_delay: int = 2
+    # n-step TD targets (1: TD3's one-step; > 1 is not in CleanRL's TD3, see docs/DEVIATIONS.md)
+    n_step: int = 1
     buffer_size: int = 1_000_000
     learning_starts: int = 5_000
     # Scale observations to [-1, 1] by the task's finite observation bounds (see docs/DEVIATIONS.md).
@@ -67,6 +69,7 @@ class TD3Config:
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"td3.{name} must be >= 0, got {v!r}")
         _require(self.policy_delay >= 1, f"td3.policy_delay must be >= 1, got {self.policy_delay}")
+        _require(self.n_step >= 1, f"td3.n_step must be >= 1, got {self.n_step}")
         _require(self.buffer_size >= 1, f"td3.buffer_size must be >= 1, got {self.buffer_size}")
         _require(self.learning_starts >= 0, f"td3.learning_starts must be >= 0, got {self.learning_starts}")
         _require(self.hidden_matmul in self.MATMUL_DTYPES,
@@ -122,9 +125,9 @@ class ShapingConfig:
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
     # The post-shaping window: the first max(actor_hold, anneal_steps) updates after each shaping phase.
-    # window_n_step > 1: the critics' TD targets in the window are n-step returns (the shaped policy's own
-    # data, so its value propagates n times faster than with one-step backups); 1: TD3's one-step targets.
-    window_n_step: int = 1
+    # window_n_step > 0: the critics' TD targets in the window are n-step returns (the shaped policy's own
+    # data, so its value propagates n times faster than with one-step backups); 0: td3.n_step throughout.
+    window_n_step: int = 0
     # window_policy_delay > 0: TD3's policy delay (the actor and the targets move every k-th update) in the
     # window once the hold is over, so the critics track the released actor; 0: td3.policy_delay throughout.
     window_policy_delay: int = 0
@@ -144,9 +147,10 @@ class ShapingConfig:
         _require(self.q_mode in self.Q_MODES, f"shaping.q_mode must be one of {self.Q_MODES}, got {self.q_mode!r}")
         _require(self.q_target in self.Q_TARGETS,
                  f"shaping.q_target must be one of {self.Q_TARGETS}, got {self.q_target!r}")
-        for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries", "window_policy_delay"):
+        for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries", "window_n_step",
+                     "window_policy_delay"):
             _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("batch_size", "n_states", "samples", "window_n_step"):
+        for name in ("batch_size", "n_states", "samples"):
             _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise"):
             v = getattr(self, name)

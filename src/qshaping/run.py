@@ -254,7 +254,7 @@ class Trainer:
         """One TD3 gradient step on each member's own replay minibatch (plus annealed shaping terms, if any)."""
         held, window = self.actor_held(), self.in_shaping_window()
         sh = self.cfg.shaping
-        n_step = sh.window_n_step if window else 1
+        n_step = sh.window_n_step if window and sh.window_n_step > 0 else self.cfg.td3.n_step
         delay = sh.window_policy_delay if window and not held and sh.window_policy_delay > 0 else None
         batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer, n_step, self.cfg.td3.gamma)
         critic_extra, actor_extra = None, None
