@@ -14,7 +14,7 @@ Usage (each run in its own run folder under --out, resumable):
       [--variant mixed|sequential] [--anneal-steps N] [--actor-hold N] [--q-target literal|advantage]
       [--no-q-shaping] [--anneal-q] [--shape-at S ...] [--critic-layer-norm] [--n-step N] [--policy-delay K]
       [--methods td3 qshaping]
-      (release options: --hold-noise, --window-n-step, --window-policy-delay, --anneal-q-balance, --q-filter, --release-fresh-adam; see --help)
+      (release options: --hold-noise, --anneal-gate, --window-n-step, --window-policy-delay, --anneal-q-balance, --q-filter, --release-fresh-adam; see --help)
 An existing run folder is reused only if its config.json is the requested configuration.
 """
 
@@ -46,6 +46,7 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                                 sync_targets=not args.no_sync, actor_hold=args.actor_hold,
                                 q_shaping=not args.no_q_shaping, anneal_q=args.anneal_q,
                                 anneal_q_balance=args.anneal_q_balance, hold_noise=args.hold_noise,
+                                anneal_gate=args.anneal_gate,
                                 window_n_step=args.window_n_step,
                                 window_policy_delay=args.window_policy_delay, release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
@@ -100,6 +101,8 @@ def main() -> None:
     ap.add_argument("--anneal-q", action="store_true", help="annealing keeps Eq. 1 in the critic loss too")
     ap.add_argument("--anneal-q-balance", type=float, default=ShapingConfig().anneal_q_balance,
                     help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC balance; 0: off)")
+    ap.add_argument("--anneal-gate", type=float, default=ShapingConfig().anneal_gate,
+                    help="performance-gated annealing (fraction of the hold's return; 0: off)")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     ap.add_argument("--critic-layer-norm", action="store_true", help="LayerNorm critics, for TD3 and Q-shaping alike")
     ap.add_argument("--n-step", type=int, default=TD3Config().n_step, help="n-step TD targets, for both methods")
@@ -116,7 +119,7 @@ def main() -> None:
     print(f"{args.task}: {args.steps} steps, K={args.seeds} reported agents, Q-shaping P={args.population}, "
           f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
           f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping} anneal_q={args.anneal_q} "
-          f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} window_n_step={args.window_n_step} "
+          f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} anneal_gate={args.anneal_gate} window_n_step={args.window_n_step} "
           f"window_policy_delay={args.window_policy_delay} "
           f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter} "
           f"critic_layer_norm={args.critic_layer_norm} n_step={args.n_step} policy_delay={args.policy_delay}",

@@ -21,6 +21,7 @@ def test_round_trip_through_json(tmp_path):
     ({"td3": {"policy_delay": 0}}, "td3.policy_delay"),
     ({"method": "qshaping", "shaping": {"window_n_step": -1}}, "shaping.window_n_step"),
     ({"td3": {"n_step": 0}}, "td3.n_step"),
+    ({"method": "qshaping", "shaping": {"anneal_gate": 1.5}}, "shaping.anneal_gate"),
     ({"method": "qshaping", "shaping": {"window_policy_delay": -1}}, "shaping.window_policy_delay"),
 ])
 def test_bad_values_are_refused_with_the_field_named(bad, field):

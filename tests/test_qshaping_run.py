@@ -107,10 +107,10 @@ def test_cli_ablation_flags_build_the_right_config():
     cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q", "--anneal-q-balance", "2.5",
                                                     "--shape-at", "5000", "7500", "--hold-noise", "0.3",
                                                     "--release-fresh-adam", "--q-filter", "--window-n-step", "5",
-                                                    "--window-policy-delay", "8"]))
+                                                    "--window-policy-delay", "8", "--anneal-gate", "0.8"]))
     assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q, cfg.shaping.anneal_q_balance) == (0, True, 2.5)
     assert cfg.shaping.hold_noise == 0.3 and cfg.shaping.release_fresh_adam and cfg.shaping.q_filter
-    assert (cfg.shaping.window_n_step, cfg.shaping.window_policy_delay) == (5, 8)
+    assert (cfg.shaping.window_n_step, cfg.shaping.window_policy_delay, cfg.shaping.anneal_gate) == (5, 8, 0.8)
     default = cli.config_from_args(p.parse_args(base)).shaping
     assert (default.window_n_step, default.window_policy_delay) == (0, 0)
     assert cfg.shaping.at == (5000, 7500)
@@ -295,3 +295,35 @@ def test_td3_n_step_is_used_outside_the_window_and_the_window_can_override_it(tm
     tr.buffer.sample, tr.agent.update = spy_sample, spy_update
     tr.train()
     assert all(n == (7 if 201 <= t <= 260 else 3) for t, n in seen.items())
+
+
+def test_gated_annealing_runs_each_clock_back_while_the_return_is_below_the_holds(tmp_path):
+    """anneal_gate 0.8: after the hold a member's clock advances while its recent return is >= its hold
+    return minus 20% of its size, and runs back (not below the hold's end) while it is below."""
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=300, n_states=300,
+                       actor_hold=60, anneal_gate=0.8)
+    tr = create(qs_config(shaping=sc, selection=None, steps=400, population=2), tmp_path / "g")
+    crash_training(tr, 201)  # shaped at 200: step 201 is the first update of the hold
+    tr._advance_gate([(0, -100.0, 200), (1, -300.0, 200)])  # hold returns: thresholds -120 and -360
+    assert tr.gate_clock().tolist() == [1.0, 1.0]  # during the hold: the step count
+    tr.t = 270  # past the hold (60)
+    tr._advance_gate([])  # no episode since the release yet: the clocks run
+    assert tr.gate_clock().tolist() == [61.0, 61.0]
+    tr._advance_gate([(0, -150.0, 200), (1, -350.0, 200)])  # member 0 below its threshold, member 1 not
+    assert tr.gate_clock().tolist() == [60.0, 62.0]
+    tr._advance_gate([])
+    assert tr.gate_clock().tolist() == [60.0, 63.0]  # never below the hold's end
+    tr._advance_gate([(0, -50.0, 200), (0, -50.0, 200)])  # mean of the last 3: -83 >= -120
+    assert tr.gate_clock().tolist() == [61.0, 64.0]
+    tr.save_checkpoint()  # the clocks and returns are part of the run's state
+    assert Trainer.resume(tmp_path / "g", events_for).gate_clock().tolist() == [61.0, 64.0]
+
+
+def test_resume_during_gated_annealing(tmp_path):
+    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=250, n_states=300,
+                       actor_hold=210, anneal_gate=0.9)
+    cfg = qs_config(shaping=sc, selection=None, population=2)
+    create(cfg, tmp_path / "full").train()
+    crash_training(create(cfg, tmp_path / "crashed"), 433)
+    Trainer.resume(tmp_path / "crashed", events_for).train()
+    assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")

@@ -98,6 +98,18 @@ def test_annealed_weight_decays_to_zero():
     assert critic is None and actor().shape == (P,)
 
 
+def test_annealing_clocks_weigh_each_member_on_its_own():
+    """With per-member clocks (gated annealing) a member whose clock has run out feels no shaping term."""
+    a = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100), start=0)
+    clock = np.full(P, 50.0)
+    clock[0] = 100.0
+    _, actor = a.extras(0, gens(), clock=clock)
+    full = a.extras(50, gens())[1]().detach()
+    got = actor().detach()
+    assert float(got[0]) == 0.0 and torch.allclose(got[1:], full[1:])
+    assert a.extras(0, gens(), clock=np.full(P, 150.0)) == (None, None)
+
+
 def test_ranking_success_first_then_return():
     returns = np.array([10.0, 50.0, 30.0, 50.0])
     assert rank_members(returns, None) == [1, 3, 2, 0]

@@ -77,6 +77,9 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="annealing keeps Eq. 1 in the critic loss too (default: Eq. 2 only)")
     g.add_argument("--anneal-q-balance", type=float, default=None, metavar="ALPHA",
                    help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC's balance, 2.5 there; default off)")
+    g.add_argument("--anneal-gate", type=float, default=None, metavar="F",
+                   help="performance-gated annealing: the anchor decays only while the recent training return is "
+                        ">= F of the hold's (default off)")
     g.add_argument("--actor-hold", type=int, default=None,
                    help="updates after each shaping phase that train the critics only (actor held)")
     g.add_argument("--hold-noise", type=float, default=None,
@@ -117,7 +120,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "q_steps": args.q_steps, "policy_steps": args.policy_steps, "q_mode": args.q_mode,
                 "q_target": args.q_target, "anneal_steps": args.anneal_steps,
                 "actor_hold": args.actor_hold, "anneal_q": args.anneal_q,
-                "anneal_q_balance": args.anneal_q_balance, "hold_noise": args.hold_noise,
+                "anneal_q_balance": args.anneal_q_balance, "hold_noise": args.hold_noise, "anneal_gate": args.anneal_gate,
                 "window_n_step": args.window_n_step,
                 "window_policy_delay": args.window_policy_delay, "release_fresh_adam": args.release_fresh_adam,
                 "q_filter": args.q_filter, "lambda1": args.lambda1,

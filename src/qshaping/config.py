@@ -121,6 +121,11 @@ class ShapingConfig:
     # True: the annealed actor term is the Q-filtered pull (docs/shaping.md): toward good actions only where
     # the critic rates them above mu(s), no push-away, scaled with alpha = anneal_q_balance (must be > 0)
     q_filter: bool = False
+    # > 0: performance-gated annealing. After the hold, each member's annealing clock advances while its
+    # recent training return (mean of its last 3 episodes) is at least this fraction of its return during
+    # the hold (ref - (1 - gate) |ref|), and runs back (the anchor grows again, up to its weight at the
+    # release) while it is below. 0: the anneal follows the step count alone. See docs/shaping.md.
+    anneal_gate: float = 0.0
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
@@ -155,6 +160,7 @@ class ShapingConfig:
         for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
+        _require(0.0 <= self.anneal_gate <= 1.0, f"shaping.anneal_gate must be in [0, 1], got {self.anneal_gate!r}")
         _require(not self.q_filter or self.anneal_q_balance > 0,
                  "shaping.q_filter needs shaping.anneal_q_balance > 0 (its alpha, e.g. 2.5)")
 

@@ -248,7 +248,53 @@ class Trainer:
         self.total_env_steps += len(self.member_ids)
         if self.t > self.cfg.td3.learning_starts:
             self.td_update()
-        self._stats.episodes.extend(self.envs.drain_finished())
+        finished = self.envs.drain_finished()
+        self._stats.episodes.extend(finished)
+        if self.cfg.shaping is not None and self.cfg.shaping.anneal_gate > 0:
+            self._advance_gate(finished)
+
+    # -- performance-gated annealing (ShapingConfig.anneal_gate) ---------------------------------------
+    def _gate(self) -> dict[str, Any]:
+        """The gate's JSON-able state for the latest shaping phase, per member id: hold returns, recent
+        returns, annealing clock (reset at every shaping phase)."""
+        start = self.state["anneal"]["start"]
+        g = self.state.get("gate")
+        if g is None or g["start"] != start:
+            g = self.state["gate"] = {"start": start, "ref": {}, "recent": {}, "clock": {}}
+        return g
+
+    def _advance_gate(self, finished: Sequence[tuple[int, float, int]]) -> None:
+        since = self._steps_since_shaping()
+        if since is None:
+            return
+        sh, g = self.cfg.shaping, self._gate()
+        held = since <= sh.actor_hold
+        for p, ret, _ in finished:
+            m = str(self.member_ids[p])
+            if held:
+                g["ref"].setdefault(m, []).append(float(ret))
+            else:
+                g["recent"][m] = (g["recent"].get(m, []) + [float(ret)])[-3:]
+        if held:
+            return
+        for m in map(str, self.member_ids):
+            clock = g["clock"].get(m, float(sh.actor_hold))
+            ref, recent = g["ref"].get(m), g["recent"].get(m)
+            if ref and recent:
+                r = float(np.mean(ref))
+                below = float(np.mean(recent)) < r - (1.0 - sh.anneal_gate) * abs(r)
+            else:
+                below = False  # nothing to compare yet: anneal by the step count
+            g["clock"][m] = max(float(sh.actor_hold), clock - 1.0) if below else clock + 1.0
+
+    def gate_clock(self) -> Optional[np.ndarray]:
+        """Per-member annealing clocks of gated annealing (None when it is off or not started)."""
+        g = self.state.get("gate")
+        if self.cfg.shaping is None or self.cfg.shaping.anneal_gate <= 0 or g is None \
+                or g["start"] != self.state.get("anneal", {}).get("start"):
+            return None
+        since = float(self._steps_since_shaping())
+        return np.array([g["clock"].get(str(m), since) for m in self.member_ids], np.float32)
 
     def td_update(self) -> dict[str, np.ndarray]:
         """One TD3 gradient step on each member's own replay minibatch (plus annealed shaping terms, if any)."""
@@ -262,7 +308,7 @@ class Trainer:
             self.agent.reset_actor_optimizer()
         annealer = self.annealer()
         if annealer is not None:
-            critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer)
+            critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer, self.gate_clock())
         out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra, train_actor=not held,
                                 policy_delay=delay)
         self._stats.critic_loss.append(out["critic_loss"])
@@ -295,7 +341,9 @@ class Trainer:
         spec = self.state.get("anneal")
         if spec is None or self.cfg.shaping is None or self.cfg.shaping.anneal_steps <= 0:
             return None
-        if self.t - spec["start"] > self.cfg.shaping.anneal_steps:
+        clock = self.gate_clock()
+        done = self.t - spec["start"] if clock is None else float(clock.min())
+        if done > self.cfg.shaping.anneal_steps:
             return None
         key = (spec["set"], spec["start"], tuple(self.member_ids))
         if self._annealer is None or self._annealer[0] != key:

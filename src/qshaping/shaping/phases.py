@@ -163,11 +163,17 @@ class AnnealedShaping:
             return 0.0
         return max(0.0, 1.0 - (t - self.start) / self.cfg.anneal_steps)
 
-    def extras(self, t: int, generators: Sequence[np.random.Generator]
+    def extras(self, t: int, generators: Sequence[np.random.Generator], clock: Optional[np.ndarray] = None
                ) -> tuple[Optional[Callable[[], torch.Tensor]], Optional[Callable[[], torch.Tensor]]]:
-        """(critic_extra, actor_extra) callables for ``PopulationTD3.update`` at step ``t`` (None when off)."""
-        w = self.weight(t)
-        if w <= 0:
+        """(critic_extra, actor_extra) callables for ``PopulationTD3.update`` at step ``t`` (None when off).
+
+        ``clock`` (P,): per-member annealing clocks (steps since shaping, as gated annealing counts them)
+        instead of ``t - start``; each member's terms then weigh ``1 - clock / anneal_steps``."""
+        if clock is None:
+            w = self.weight(t)
+        else:
+            w = torch.from_numpy(np.clip(1.0 - np.asarray(clock, np.float32) / max(self.cfg.anneal_steps, 1), 0, 1))
+        if not bool((torch.as_tensor(w) > 0).any()):
             return None, None
         c = self.cfg
         critic = (lambda: w * c.q_weight * self.losses.q_loss(generators)) if c.q_shaping and c.anneal_q else None
