@@ -72,7 +72,8 @@ def heuristic_program(task: Task, kind: str) -> str:
 def base_config(args: argparse.Namespace, method: str, kind: Optional[str]) -> RunConfig:
     """The run config every method shares; Q-shaping adds one shaping phase at ``--shape-at``."""
     qs = method.startswith("qs-")
-    shaping = ShapingConfig(heuristic=heuristic_spec(kind), at=(args.shape_at,)) if qs else None
+    shaping = ShapingConfig(heuristic=heuristic_spec(kind), at=(args.shape_at,), anneal_gate=args.anneal_gate,
+                            anneal_q_balance=args.anneal_q_balance) if qs else None
     return RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                      population=args.seeds,
                      td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.shape_at),
@@ -194,6 +195,10 @@ def main() -> None:
     ap.add_argument("--shape-at", type=int, default=5_000, help="Q-shaping step (= TD3 learning_starts)")
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
+    ap.add_argument("--anneal-gate", type=float, default=ShapingConfig().anneal_gate,
+                    help="Q-shaping's performance-gated annealing (0: off)")
+    ap.add_argument("--anneal-q-balance", type=float, default=ShapingConfig().anneal_q_balance,
+                    help="Q-shaping's balanced annealed Eq. 2 (alpha; 0: off)")
     ap.add_argument("--rs-weight", type=float, default=1.0, help="reward-shaping bonus weight")
     ap.add_argument("--last", type=int, default=1, help="final return = mean of each seed's last N evaluations")
     ap.add_argument("--alpha", type=float, default=0.05)
@@ -204,7 +209,8 @@ def main() -> None:
     out = Path(args.out or f"benchmarks/results/unbiased-{args.task}")
     out.mkdir(parents=True, exist_ok=True)
     print(f"{args.task}: {args.steps} steps, {args.seeds} seeds from {args.seed}, hidden {args.hidden}, shaping at "
-          f"{args.shape_at}, reward-shaping weight {args.rs_weight}; methods {' '.join(args.methods)}", flush=True)
+          f"{args.shape_at}, reward-shaping weight {args.rs_weight}, anneal_gate {args.anneal_gate}, "
+          f"anneal_q_balance {args.anneal_q_balance}; methods {' '.join(args.methods)}", flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     finals = {m: final_returns(d, args.last) for m, d in dirs.items()}
 

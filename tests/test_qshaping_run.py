@@ -121,6 +121,22 @@ def test_cli_ablation_flags_build_the_right_config():
     assert td3.method == "td3" and td3.shaping is None and td3.selection.keep == 2
 
 
+def test_metaworld_tasks_default_to_their_recipe_under_the_users_options():
+    from qshaping.tasks.metaworld_tasks import SHAPING_DEFAULTS
+
+    p = cli.build_parser()
+    base = ["train", "--task", "door-close", "--method", "qshaping", "--steps", "100"]
+    sc = cli.config_from_args(p.parse_args(base)).shaping
+    assert sc == ShapingConfig(**SHAPING_DEFAULTS)
+    assert (sc.at, sc.q_shaping, sc.anneal_q_balance, sc.anneal_gate) == ((5000, 7500, 10000, 12500), False, 2.5, 0.8)
+    sc = cli.config_from_args(p.parse_args(base + ["--shape-at", "5000", "--q-shaping", "--anneal-gate", "0"])).shaping
+    assert (sc.at, sc.q_shaping, sc.anneal_gate, sc.anneal_q_balance) == ((5000,), True, 0.0, 2.5)
+    gym = cli.config_from_args(p.parse_args(["train", "--task", "Pendulum-v1", "--method", "qshaping"])).shaping
+    assert gym == ShapingConfig()
+    with pytest.raises(SystemExit):
+        p.parse_args(base + ["--q-shaping", "--no-q-shaping"])
+
+
 def test_ablated_phases_leave_the_networks_alone(tmp_path):
     sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, q_shaping=False, policy_shaping=False,
                        sync_targets=False, n_states=300)

@@ -95,7 +95,9 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="restart the actor's Adam moments when the hold ends")
     g.add_argument("--lambda1", type=float, default=None)
     g.add_argument("--lambda2", type=float, default=None)
-    g.add_argument("--no-q-shaping", action="store_true", help="ablation: skip Eq. 1")
+    eq1 = g.add_mutually_exclusive_group()
+    eq1.add_argument("--no-q-shaping", action="store_true", help="ablation: skip Eq. 1")
+    eq1.add_argument("--q-shaping", action="store_true", help="run Eq. 1 where the task's default skips it (MetaWorld)")
     g.add_argument("--no-policy-shaping", action="store_true", help="ablation: skip Eq. 2")
     g.add_argument("--no-selection", action="store_true", help="ablation: keep every member")
     g.add_argument("--keep", type=int, default=None, help="members kept by selection (default population/2)")
@@ -125,8 +127,10 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "window_policy_delay": args.window_policy_delay, "release_fresh_adam": args.release_fresh_adam,
                 "q_filter": args.q_filter, "lambda1": args.lambda1,
                 "lambda2": args.lambda2}
-        shaping = ShapingConfig(**{k: v for k, v in over.items() if v is not None},
-                                q_shaping=not args.no_q_shaping, policy_shaping=not args.no_policy_shaping)
+        over["q_shaping"] = False if args.no_q_shaping else (True if args.q_shaping else None)
+        over["policy_shaping"] = False if args.no_policy_shaping else None
+        # the task's own defaults (e.g. MetaWorld's recipe) under the user's options
+        shaping = ShapingConfig(**{**task.shaping_defaults, **{k: v for k, v in over.items() if v is not None}})
     selection = None
     wants_selection = (qshaping and population > 1 and not args.no_selection) or args.keep is not None
     if wants_selection and not args.no_selection:

@@ -10,7 +10,7 @@ folders resume mid-episode by replaying the actions (see ``qshaping.agents.envs`
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Optional, Sequence
+from typing import Any, Callable, Mapping, Optional, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -39,6 +39,8 @@ class Task:
         q_scale: a plausible magnitude of discounted returns (gamma 0.99) on this task; heuristic Q values
             are expected within a few multiples of it.
         max_episode_steps: episode length limit (truncation).
+        shaping_defaults: ``ShapingConfig`` fields that default differently on this task (``qshaping train``
+            applies them under the user's own options).
     """
 
     id: str
@@ -55,6 +57,9 @@ class Task:
     q_scale: float
     max_episode_steps: int
     tags: Sequence[str] = field(default_factory=tuple)
+    # ShapingConfig values this task uses unless the user sets them (a suite's measured recipe,
+    # docs/shaping.md); empty: ShapingConfig's own defaults.
+    shaping_defaults: Mapping[str, Any] = field(default_factory=dict)
 
     def make(self) -> gym.Env:
         """Build a fresh env; checks its spaces against the task's declared sizes."""
