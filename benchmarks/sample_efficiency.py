@@ -14,8 +14,12 @@ Usage (each run in its own run folder under --out, resumable):
       [--variant mixed|sequential] [--anneal-steps N] [--actor-hold N] [--q-target literal|advantage]
       [--no-q-shaping] [--anneal-q] [--shape-at S ...] [--critic-layer-norm] [--n-step N] [--policy-delay K]
       [--methods td3 qshaping]
-      (release options: --hold-noise, --anneal-gate, --window-n-step, --window-policy-delay, --anneal-q-balance, --q-filter, --release-fresh-adam; see --help)
-An existing run folder is reused only if its config.json is the requested configuration.
+      (release options: --anneal-q-balance, --anneal-gate, --hold-noise, --window-n-step,
+       --window-policy-delay, --q-filter, --release-fresh-adam; see --help)
+An existing run folder is reused only if its config.json is the requested configuration. Every shaping value
+is a flag here (a task's own defaults, e.g. MetaWorld's recipe in `qshaping train`, are not applied), so the
+commands in docs/ keep meaning what they meant. The MetaWorld recipe is
+  --shape-at 5000 7500 10000 12500 --no-q-shaping --anneal-q-balance 2.5 --anneal-gate 0.8
 """
 
 from __future__ import annotations
@@ -48,7 +52,8 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                                 anneal_q_balance=args.anneal_q_balance, hold_noise=args.hold_noise,
                                 anneal_gate=args.anneal_gate,
                                 window_n_step=args.window_n_step,
-                                window_policy_delay=args.window_policy_delay, release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
+                                window_policy_delay=args.window_policy_delay,
+                                release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                     population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts,

@@ -122,8 +122,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "q_steps": args.q_steps, "policy_steps": args.policy_steps, "q_mode": args.q_mode,
                 "q_target": args.q_target, "anneal_steps": args.anneal_steps,
                 "actor_hold": args.actor_hold, "anneal_q": args.anneal_q,
-                "anneal_q_balance": args.anneal_q_balance, "hold_noise": args.hold_noise, "anneal_gate": args.anneal_gate,
-                "window_n_step": args.window_n_step,
+                "anneal_q_balance": args.anneal_q_balance, "anneal_gate": args.anneal_gate,
+                "hold_noise": args.hold_noise, "window_n_step": args.window_n_step,
                 "window_policy_delay": args.window_policy_delay, "release_fresh_adam": args.release_fresh_adam,
                 "q_filter": args.q_filter, "lambda1": args.lambda1,
                 "lambda2": args.lambda2}

@@ -171,10 +171,12 @@ class AnnealedShaping:
         instead of ``t - start``; each member's terms then weigh ``1 - clock / anneal_steps``."""
         if clock is None:
             w = self.weight(t)
+            if w <= 0:
+                return None, None
         else:
             w = torch.from_numpy(np.clip(1.0 - np.asarray(clock, np.float32) / max(self.cfg.anneal_steps, 1), 0, 1))
-        if not bool((torch.as_tensor(w) > 0).any()):
-            return None, None
+            if not bool((w > 0).any()):
+                return None, None
         c = self.cfg
         critic = (lambda: w * c.q_weight * self.losses.q_loss(generators)) if c.q_shaping and c.anneal_q else None
         actor = None
