@@ -72,11 +72,11 @@ def heuristic_program(task: Task, kind: str) -> str:
 def base_config(args: argparse.Namespace, method: str, kind: Optional[str]) -> RunConfig:
     """The run config every method shares; Q-shaping adds one shaping phase at ``--shape-at``."""
     qs = method.startswith("qs-")
-    shaping = ShapingConfig(heuristic=heuristic_spec(kind), at=(args.shape_at,), anneal_gate=args.anneal_gate,
-                            anneal_q_balance=args.anneal_q_balance) if qs else None
+    shaping = ShapingConfig(heuristic=heuristic_spec(kind), at=tuple(args.shape_at), anneal_gate=args.anneal_gate,
+                            anneal_q_balance=args.anneal_q_balance, q_shaping=not args.no_q_shaping) if qs else None
     return RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                      population=args.seeds,
-                     td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.shape_at),
+                     td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.shape_at[0]),
                      eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes), shaping=shaping)
 
 
@@ -192,7 +192,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=2, help="members (= single runs) per method")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
-    ap.add_argument("--shape-at", type=int, default=5_000, help="Q-shaping step (= TD3 learning_starts)")
+    ap.add_argument("--shape-at", type=int, nargs="+", default=[5_000],
+                    help="Q-shaping steps (the first = TD3 learning_starts; reward shaping uses the first)")
+    ap.add_argument("--no-q-shaping", action="store_true", help="Q-shaping without Eq. 1 (as on MetaWorld)")
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--anneal-gate", type=float, default=ShapingConfig().anneal_gate,
@@ -210,6 +212,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     print(f"{args.task}: {args.steps} steps, {args.seeds} seeds from {args.seed}, hidden {args.hidden}, shaping at "
           f"{args.shape_at}, reward-shaping weight {args.rs_weight}, anneal_gate {args.anneal_gate}, "
+          f"q_shaping {not args.no_q_shaping}, "
           f"anneal_q_balance {args.anneal_q_balance}; methods {' '.join(args.methods)}", flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     finals = {m: final_returns(d, args.last) for m, d in dirs.items()}
