@@ -124,7 +124,8 @@ def main() -> None:
     print(f"{args.task}: {args.steps} steps, K={args.seeds} reported agents, Q-shaping P={args.population}, "
           f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
           f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping} anneal_q={args.anneal_q} "
-          f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} anneal_gate={args.anneal_gate} window_n_step={args.window_n_step} "
+          f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} anneal_gate={args.anneal_gate} "
+          f"window_n_step={args.window_n_step} "
           f"window_policy_delay={args.window_policy_delay} "
           f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter} "
           f"critic_layer_norm={args.critic_layer_norm} n_step={args.n_step} policy_delay={args.policy_delay}",

@@ -211,6 +211,25 @@ def test_hold_noise_widens_exploration_only_while_the_actor_is_held(tmp_path):
     assert not tr.actor_held() and 0.08 < noise_std() < 0.12  # back to td3.exploration_noise (0.1)
 
 
+def spy_td_updates(tr: Trainer) -> dict[int, tuple]:
+    """Records, per step, the n-step of each TD3 update's minibatch and the policy delay it ran with."""
+    seen: dict[int, tuple] = {}
+    sample, update = tr.buffer.sample, tr.agent.update
+    last = {}
+
+    def spy_sample(batch_size, generators, n_step=1, gamma=0.99):
+        assert gamma == tr.cfg.td3.gamma
+        last["n_step"] = n_step
+        return sample(batch_size, generators, n_step, gamma)
+
+    def spy_update(*args, policy_delay=None, **kw):
+        seen[tr.t] = (last["n_step"], policy_delay)
+        return update(*args, policy_delay=policy_delay, **kw)
+
+    tr.buffer.sample, tr.agent.update = spy_sample, spy_update
+    return seen
+
+
 def test_window_n_step_and_policy_delay_only_in_the_post_shaping_window(tmp_path):
     """Shaping at 200, hold 60, anneal 100: n-step targets for updates 201..300 (the window), the window's
     policy delay for 261..300 (after the hold), TD3's one-step targets and delay before and after."""
@@ -218,19 +237,7 @@ def test_window_n_step_and_policy_delay_only_in_the_post_shaping_window(tmp_path
                        actor_hold=60, window_n_step=5, window_policy_delay=8)
     cfg = qs_config(shaping=sc, selection=None, steps=400, population=1)
     tr = create(cfg, tmp_path / "n")
-    seen: dict[int, tuple] = {}  # step -> (n_step of the TD3 update's minibatch, its policy delay)
-    sample, update = tr.buffer.sample, tr.agent.update
-
-    def spy_sample(batch_size, generators, n_step=1, gamma=0.99):
-        assert gamma == cfg.td3.gamma
-        spy_sample.n_step = n_step
-        return sample(batch_size, generators, n_step, gamma)
-
-    def spy_update(*args, policy_delay=None, **kw):
-        seen[tr.t] = (spy_sample.n_step, policy_delay)
-        return update(*args, policy_delay=policy_delay, **kw)
-
-    tr.buffer.sample, tr.agent.update = spy_sample, spy_update
+    seen = spy_td_updates(tr)
     tr.train()
     assert min(seen) < 200 and max(seen) == 400
     for t, got in seen.items():
@@ -297,20 +304,9 @@ def test_td3_n_step_is_used_outside_the_window_and_the_window_can_override_it(tm
                        actor_hold=60, window_n_step=7)
     cfg = qs_config(shaping=sc, selection=None, steps=300, population=1, td3={"n_step": 3})
     tr = create(cfg, tmp_path / "n")
-    seen: dict[int, int] = {}
-    sample, update = tr.buffer.sample, tr.agent.update
-
-    def spy_sample(batch_size, generators, n_step=1, gamma=0.99):
-        spy_sample.n_step = n_step
-        return sample(batch_size, generators, n_step, gamma)
-
-    def spy_update(*args, **kw):
-        seen[tr.t] = spy_sample.n_step
-        return update(*args, **kw)
-
-    tr.buffer.sample, tr.agent.update = spy_sample, spy_update
+    seen = spy_td_updates(tr)
     tr.train()
-    assert all(n == (7 if 201 <= t <= 260 else 3) for t, n in seen.items())
+    assert seen and all(n == (7 if 201 <= t <= 260 else 3) for t, (n, _) in seen.items())
 
 
 def test_gated_annealing_runs_each_clock_back_while_the_return_is_below_the_holds(tmp_path):
