@@ -73,7 +73,8 @@ def base_config(args: argparse.Namespace, method: str, kind: Optional[str]) -> R
     """The run config every method shares; Q-shaping adds one shaping phase at ``--shape-at``."""
     qs = method.startswith("qs-")
     shaping = ShapingConfig(heuristic=heuristic_spec(kind), at=tuple(args.shape_at), anneal_gate=args.anneal_gate,
-                            anneal_q_balance=args.anneal_q_balance, q_shaping=not args.no_q_shaping) if qs else None
+                            anneal_q_balance=args.anneal_q_balance, q_shaping=not args.no_q_shaping,
+                            trust_episodes=args.trust_episodes, trust_margin=args.trust_margin) if qs else None
     return RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                      population=args.seeds,
                      td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.shape_at[0]),
@@ -201,6 +202,10 @@ def main() -> None:
                     help="Q-shaping's performance-gated annealing (0: off)")
     ap.add_argument("--anneal-q-balance", type=float, default=ShapingConfig().anneal_q_balance,
                     help="Q-shaping's balanced annealed Eq. 2 (alpha; 0: off)")
+    ap.add_argument("--trust-episodes", type=int, default=ShapingConfig().trust_episodes,
+                    help="Q-shaping's trust check after N episodes under the shaped actor (0: off)")
+    ap.add_argument("--trust-margin", type=float, default=ShapingConfig().trust_margin,
+                    help="the trust check's margin (std of the returns before shaping)")
     ap.add_argument("--rs-weight", type=float, default=1.0, help="reward-shaping bonus weight")
     ap.add_argument("--last", type=int, default=1, help="final return = mean of each seed's last N evaluations")
     ap.add_argument("--alpha", type=float, default=0.05)
@@ -213,7 +218,8 @@ def main() -> None:
     print(f"{args.task}: {args.steps} steps, {args.seeds} seeds from {args.seed}, hidden {args.hidden}, shaping at "
           f"{args.shape_at}, reward-shaping weight {args.rs_weight}, anneal_gate {args.anneal_gate}, "
           f"q_shaping {not args.no_q_shaping}, "
-          f"anneal_q_balance {args.anneal_q_balance}; methods {' '.join(args.methods)}", flush=True)
+          f"anneal_q_balance {args.anneal_q_balance}, trust_episodes {args.trust_episodes} "
+          f"trust_margin {args.trust_margin}; methods {' '.join(args.methods)}", flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     finals = {m: final_returns(d, args.last) for m, d in dirs.items()}
 

@@ -339,3 +339,89 @@ def test_resume_during_gated_annealing(tmp_path):
     crash_training(create(cfg, tmp_path / "crashed"), 433)
     Trainer.resume(tmp_path / "crashed", events_for).train()
     assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
+
+
+def _member_rows(ag: PopulationTD3, m: int) -> list[torch.Tensor]:
+    """Member ``m``'s rows of the actor's weights and the actor's Adam moments."""
+    rows = []
+    for p in ag.actor.parameters():
+        rows.append(p.detach()[m].clone())
+        rows += [v[m].clone() for v in ag.actor_opt.state.get(p, {}).values() if v.dim() > 0]
+    return rows
+
+
+def test_a_held_member_mask_freezes_those_actors_and_leaves_the_others_as_if_alone():
+    def agent():
+        return PopulationTD3(TD3Config(hidden=(8,), policy_delay=1), 3, 1,
+                             [torch.Generator().manual_seed(s) for s in (0, 1)], np.full(3, -1.0), np.full(3, 1.0))
+    torch.manual_seed(0)
+    batch = {"obs": torch.randn(2, 16, 3), "actions": torch.rand(2, 16, 1) * 2 - 1, "rewards": torch.randn(2, 16),
+             "next_obs": torch.randn(2, 16, 3), "terminated": torch.zeros(2, 16)}
+    masked, free = agent(), agent()
+    for k in range(3):
+        free.update(batch, [torch.Generator().manual_seed(k) for _ in range(2)])
+        masked.update(batch, [torch.Generator().manual_seed(k) for _ in range(2)], train_actor=True)
+    held_before = _member_rows(masked, 1)
+    for k in range(3, 6):
+        free.update(batch, [torch.Generator().manual_seed(k) for _ in range(2)])
+        masked.update(batch, [torch.Generator().manual_seed(k) for _ in range(2)], train_actor=np.array([True, False]))
+    assert all(torch.equal(a, b) for a, b in zip(held_before, _member_rows(masked, 1)))  # weights and moments
+    assert all(torch.equal(a, b) for a, b in zip(_member_rows(free, 0), _member_rows(masked, 0)))
+    assert not all(torch.equal(a, b) for a, b in zip(_member_rows(free, 1), _member_rows(masked, 1)))
+
+
+def test_trust_check_releases_the_members_whose_shaped_episodes_do_not_beat_the_random_ones(tmp_path):
+    """trust_episodes 2: a member whose shaped episodes are not above mean + 1 std of its episodes before
+    shaping loses trust: its actor is released from the hold, its annealed terms weigh 0, it is logged."""
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=300, n_states=300,
+                       actor_hold=100, trust_episodes=2)
+    tr = create(qs_config(shaping=sc, selection=None, steps=400, population=2), tmp_path / "t")
+    crash_training(tr, 201)  # shaped at 200; the episode that ended at 200 was recorded as "before"
+    assert sorted(tr.state["trust"]["pre"]) == ["0", "1"] and not tr.state["trust"]["verdict"]
+    tr.state["trust"]["pre"] = {"0": [-1300.0, -1100.0], "1": [-1300.0, -1100.0]}  # bar: -1200 + 100 = -1100
+    tr.t = 202
+    tr._track_trust([(0, -900.0, 1), (1, -1050.0, 1), (1, -1300.0, 400)])  # the last began before shaping
+    assert tr.trusted().tolist() == [True, True]  # one shaped episode each: no verdict yet
+    tr._track_trust([(0, -800.0, 1), (1, -1200.0, 1)])  # means: -850 (trusted) and -1125 (not above -1100)
+    assert tr.trusted().tolist() == [True, False] and tr.held_members().tolist() == [True, False]
+    log = [e for e in tr.state["event_log"] if e["event"] == "trust"]
+    assert [(e["member"], e["trusted"], e["bar"]) for e in log] == [(0, True, -1100.0), (1, False, -1100.0)]
+    _, actor_extra = tr.annealer().extras(tr.t, tr.rng_buffer, None, tr.trusted())
+    w = actor_extra()
+    assert w[0] > 0 and w[1] == 0  # the untrusted member's Eq. 2 anchor is off
+    held0, free1 = _member_rows(tr.agent, 0), _member_rows(tr.agent, 1)
+    for _ in range(4):
+        tr.step()
+    assert all(torch.equal(a, b) for a, b in zip(held0, _member_rows(tr.agent, 0)))
+    assert not all(torch.equal(a, b) for a, b in zip(free1, _member_rows(tr.agent, 1)))
+    tr.save_checkpoint()
+    assert Trainer.resume(tmp_path / "t", events_for).trusted().tolist() == [True, False]
+
+
+def test_later_shaping_phases_leave_untrusted_members_alone(tmp_path):
+    sc = ShapingConfig(at=(200, 230), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=300, n_states=300,
+                       actor_hold=100, trust_episodes=1)
+    cfg = qs_config(shaping=sc, selection=None, steps=400, population=2)
+    tr = create(cfg, tmp_path / "l")
+    crash_training(tr, 230)  # about to take step 230: the second phase is next
+    tr.state["trust"]["verdict"] = {"1": False}
+    nets = lambda m: [t.clone() for t in tr.agent.member_state(m).values()]  # noqa: E731
+    before0, before1 = nets(0), nets(1)
+    events_for(cfg)[1].fn(tr)
+    assert all(torch.equal(a, b) for a, b in zip(before1, nets(1)))  # every network and target
+    assert not all(torch.equal(a, b) for a, b in zip(before0, nets(0)))
+
+
+def test_trust_verdicts_from_real_episodes_and_resume(tmp_path):
+    """The check runs on the run's own episodes (Pendulum: 200 steps) and survives a crash and resume."""
+    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=250, n_states=300,
+                       actor_hold=210, trust_episodes=1)
+    cfg = qs_config(shaping=sc, selection=None, population=2)
+    create(cfg, tmp_path / "full").train()
+    log = [e for e in event_log(tmp_path / "full") if e["event"] == "trust"]
+    assert sorted(e["member"] for e in log) == [0, 1] and all(e["step"] == 400 for e in log)
+    assert all(e["trusted"] == (e["shaped_mean"] > e["bar"]) and e["n_pre"] == 1 for e in log)
+    crash_training(create(cfg, tmp_path / "crashed"), 433)
+    Trainer.resume(tmp_path / "crashed", events_for).train()
+    assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
+    assert event_log(tmp_path / "crashed") == event_log(tmp_path / "full")

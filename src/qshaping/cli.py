@@ -80,6 +80,11 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--anneal-gate", type=float, default=None, metavar="F",
                    help="performance-gated annealing: the anchor decays only while the recent training return is "
                         ">= F of the hold's (default off)")
+    g.add_argument("--trust-episodes", type=int, default=None, metavar="N",
+                   help="trust check: after N training episodes under the shaped actor, members whose return does "
+                        "not beat their episodes before shaping by --trust-margin std are no longer shaped (0: off)")
+    g.add_argument("--trust-margin", type=float, default=None, metavar="Z",
+                   help="the trust check's margin, in standard deviations of the returns before shaping (default 1)")
     g.add_argument("--actor-hold", type=int, default=None,
                    help="updates after each shaping phase that train the critics only (actor held)")
     g.add_argument("--hold-noise", type=float, default=None,
@@ -123,6 +128,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "q_target": args.q_target, "anneal_steps": args.anneal_steps,
                 "actor_hold": args.actor_hold, "anneal_q": args.anneal_q,
                 "anneal_q_balance": args.anneal_q_balance, "anneal_gate": args.anneal_gate,
+                "trust_episodes": args.trust_episodes, "trust_margin": args.trust_margin,
                 "hold_noise": args.hold_noise, "window_n_step": args.window_n_step,
                 "window_policy_delay": args.window_policy_delay, "release_fresh_adam": args.release_fresh_adam,
                 "q_filter": args.q_filter, "lambda1": args.lambda1,

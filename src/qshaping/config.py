@@ -126,6 +126,13 @@ class ShapingConfig:
     # the hold (ref - (1 - gate) |ref|), and runs back (the anchor grows again, up to its weight at the
     # release) while it is below. 0: the anneal follows the step count alone. See docs/shaping.md.
     anneal_gate: float = 0.0
+    # > 0: the trust check. Once a member has finished this many training episodes under its shaped, held
+    # actor, their mean return is compared with its episodes before the first shaping phase (uniform random
+    # actions with the default learning_starts). Unless it beats them by trust_margin standard deviations of
+    # those returns, the member stops being shaped: its actor is released, its annealed terms drop to zero and
+    # later shaping phases leave it alone, so plain TD3 takes over. 0: every member stays shaped.
+    trust_episodes: int = 0
+    trust_margin: float = 1.0
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
     hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
@@ -153,11 +160,12 @@ class ShapingConfig:
         _require(self.q_target in self.Q_TARGETS,
                  f"shaping.q_target must be one of {self.Q_TARGETS}, got {self.q_target!r}")
         for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries", "window_n_step",
-                     "window_policy_delay"):
+                     "window_policy_delay", "trust_episodes"):
             _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("batch_size", "n_states", "samples"):
             _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise"):
+        for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise",
+                     "trust_margin"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
         _require(0.0 <= self.anneal_gate <= 1.0, f"shaping.anneal_gate must be in [0, 1], got {self.anneal_gate!r}")

@@ -108,7 +108,12 @@ def shaping_event(cfg: RunConfig, step: int, index: int) -> Event:
         def td_loss():
             return tr.agent.critic_loss(tr.buffer.sample(tr.cfg.td3.batch_size, tr.rng_buffer), tr.rng_target)[0]
 
+        untrusted = np.flatnonzero(~tr.trusted())  # members that failed the trust check are left alone
+        snap = tr.agent.snapshot_members(untrusted) if len(untrusted) else None
         log, q_offset = shape(tr.agent, triples, sc, gens, td_loss=td_loss if tr.buffer.size else None)
+        if snap is not None:
+            tr.agent.restore_members(snap)
+            log["untrusted"] = [tr.member_ids[i] for i in untrusted]
         tr.state["anneal"] = {"set": rel, "start": tr.t}
         if q_offset is not None:  # advantage targets: annealing must use the same per-member baselines
             offsets = f"{HEURISTIC_DIR}/{name}-q-offset.npz"

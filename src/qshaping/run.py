@@ -233,10 +233,11 @@ class Trainer:
         if self.t < td3.learning_starts:
             return np.stack([g.uniform(-1.0, 1.0, self.task.act_dim) for g in self.rng_explore]).astype(np.float32)
         a = self.agent.act(self.envs.obs)
-        sigma = td3.exploration_noise
-        if self.cfg.shaping is not None and self.cfg.shaping.hold_noise > 0 and self.actor_held():
-            sigma = self.cfg.shaping.hold_noise  # wider action coverage while the critics evaluate the policy
-        noise = np.stack([g.normal(0.0, sigma, self.task.act_dim) for g in self.rng_noise])
+        sigma = [td3.exploration_noise] * len(self.member_ids)
+        if self.cfg.shaping is not None and self.cfg.shaping.hold_noise > 0:
+            # wider action coverage while the critics evaluate the policy
+            sigma = [self.cfg.shaping.hold_noise if h else s for s, h in zip(sigma, self.held_members())]
+        noise = np.stack([g.normal(0.0, s, self.task.act_dim) for g, s in zip(self.rng_noise, sigma)])
         return np.clip(a + noise, -1.0, 1.0).astype(np.float32)
 
     def step(self) -> None:
@@ -252,6 +253,37 @@ class Trainer:
         self._stats.episodes.extend(finished)
         if self.cfg.shaping is not None and self.cfg.shaping.anneal_gate > 0:
             self._advance_gate(finished)
+        if self.cfg.shaping is not None and self.cfg.shaping.trust_episodes > 0:
+            self._track_trust(finished)
+
+    # -- the trust check (ShapingConfig.trust_episodes) -------------------------------------------------
+    def _track_trust(self, finished: Sequence[tuple[int, float, int]]) -> None:
+        """Record episode returns before the first shaping phase and under the held shaped actor; give a
+        member its verdict once it has ``trust_episodes`` of the latter (logged as a ``trust`` event)."""
+        sh = self.cfg.shaping
+        tr = self.state.setdefault("trust", {"pre": {}, "shaped": {}, "verdict": {}})
+        first, held = min(sh.at), self.actor_held()
+        for p, ret, length in finished:
+            m = str(self.member_ids[p])
+            if self.t <= first:
+                tr["pre"].setdefault(m, []).append(float(ret))
+            elif held and self.t - length >= first and m not in tr["verdict"]:  # wholly under shaping
+                shaped = tr["shaped"].setdefault(m, [])
+                shaped.append(float(ret))
+                if len(shaped) < sh.trust_episodes:
+                    continue
+                pre = tr["pre"].get(m, [])
+                bar = float(np.mean(pre) + sh.trust_margin * np.std(pre)) if pre else None
+                trusted = bar is None or float(np.mean(shaped)) > bar  # no episodes before: nothing to beat
+                tr["verdict"][m] = trusted
+                self.log_event("trust", {"member": int(m), "trusted": trusted, "shaped_mean": float(np.mean(shaped)),
+                                         "pre_mean": float(np.mean(pre)) if pre else None, "bar": bar,
+                                         "n_shaped": len(shaped), "n_pre": len(pre)})
+
+    def trusted(self) -> np.ndarray:
+        """(P,) booleans: False for the live members that failed the trust check (no longer shaped)."""
+        verdict = self.state.get("trust", {}).get("verdict", {})
+        return np.array([verdict.get(str(m), True) for m in self.member_ids], bool)
 
     # -- performance-gated annealing (ShapingConfig.anneal_gate) ---------------------------------------
     def _gate(self) -> dict[str, Any]:
@@ -298,19 +330,19 @@ class Trainer:
 
     def td_update(self) -> dict[str, np.ndarray]:
         """One TD3 gradient step on each member's own replay minibatch (plus annealed shaping terms, if any)."""
-        held, window = self.actor_held(), self.in_shaping_window()
+        held, window = self.held_members(), self.in_shaping_window()
         sh = self.cfg.shaping
         n_step = sh.window_n_step if window and sh.window_n_step > 0 else self.cfg.td3.n_step
-        delay = sh.window_policy_delay if window and not held and sh.window_policy_delay > 0 else None
+        delay = sh.window_policy_delay if window and not self.actor_held() and sh.window_policy_delay > 0 else None
         batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer, n_step, self.cfg.td3.gamma)
         critic_extra, actor_extra = None, None
         if self.releasing_actor() and self.cfg.shaping.release_fresh_adam:
             self.agent.reset_actor_optimizer()
         annealer = self.annealer()
         if annealer is not None:
-            critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer, self.gate_clock())
-        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra, train_actor=not held,
-                                policy_delay=delay)
+            critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer, self.gate_clock(), self.trusted())
+        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra,
+                                train_actor=~held if held.any() else True, policy_delay=delay)
         self._stats.critic_loss.append(out["critic_loss"])
         if "actor_loss" in out:
             self._stats.actor_loss.append(out["actor_loss"])
@@ -325,6 +357,10 @@ class Trainer:
         """True for the first ``shaping.actor_hold`` updates after a shaping phase (critics learn, actor waits)."""
         since = self._steps_since_shaping()
         return since is not None and since <= self.cfg.shaping.actor_hold
+
+    def held_members(self) -> np.ndarray:
+        """(P,) booleans: the members whose actor is held now (the hold, less the members that lost trust)."""
+        return self.actor_held() & self.trusted()
 
     def in_shaping_window(self) -> bool:
         """True for the first ``max(actor_hold, anneal_steps)`` updates after a shaping phase (hold included)."""
@@ -343,7 +379,7 @@ class Trainer:
             return None
         clock = self.gate_clock()
         done = self.t - spec["start"] if clock is None else float(clock.min())
-        if done > self.cfg.shaping.anneal_steps:
+        if done > self.cfg.shaping.anneal_steps or not self.trusted().any():
             return None
         key = (spec["set"], spec["start"], tuple(self.member_ids))
         if self._annealer is None or self._annealer[0] != key:

@@ -159,13 +159,14 @@ class PopulationTD3(nn.Module):
     def update(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator],
                critic_extra: Optional[Callable[[], torch.Tensor]] = None,
                actor_extra: Optional[Callable[[], torch.Tensor]] = None,
-               train_actor: bool = True, policy_delay: Optional[int] = None) -> dict[str, np.ndarray]:
+               train_actor: "bool | np.ndarray" = True, policy_delay: Optional[int] = None
+               ) -> dict[str, np.ndarray]:
         """One TD3 gradient step for every member; the actor and targets move every ``policy_delay`` steps.
 
         ``critic_extra``/``actor_extra`` return extra per-member losses (P,) added to the TD3 losses
         (used to keep shaping terms in the loss for a while after a shaping phase). ``train_actor=False``
         holds the actor still (the critics and all targets still move): the critics then evaluate the
-        current policy by TD alone. ``policy_delay`` overrides ``cfg.policy_delay`` for this step.
+        current policy by TD alone; a (P,) boolean array holds the members where it is False. ``policy_delay`` overrides ``cfg.policy_delay`` for this step.
         """
         cfg = self.cfg
         critic_loss, q1 = self.critic_loss(batch, noise_generators)
@@ -176,12 +177,16 @@ class PopulationTD3(nn.Module):
         self.n_updates += 1
         out = {"critic_loss": critic_loss.detach().numpy(), "q1_mean": q1.detach().mean(dim=1).numpy()}
         if self.n_updates % (policy_delay or cfg.policy_delay) == 0:
-            if train_actor:
+            held = np.flatnonzero(~np.broadcast_to(np.asarray(train_actor, bool), (self.n_members,)))
+            if len(held) < self.n_members:
+                snap = self.snapshot_members(held, actor_only=True) if len(held) else None
                 actor_loss = self.actor_loss(batch["obs"])
                 total = actor_loss if actor_extra is None else actor_loss + actor_extra()
                 self.actor_opt.zero_grad(set_to_none=True)
                 total.sum().backward()
                 self.actor_opt.step()
+                if snap is not None:  # members whose actor is held this step stay as they were
+                    self.restore_members(snap)
                 out["actor_loss"] = actor_loss.detach().numpy()
             self.update_targets()
         return out
@@ -220,6 +225,41 @@ class PopulationTD3(nn.Module):
             for p, st in zip(params, saved[k]):
                 if st:
                     opt.state[p] = {n: (v[idx].clone() if v.dim() > 0 else v.clone()) for n, v in st.items()}
+
+    def _parts(self, actor_only: bool) -> list[tuple[list[nn.Parameter], Optional[torch.optim.Optimizer]]]:
+        parts = [(list(self.actor.parameters()), self.actor_opt)]
+        if not actor_only:
+            parts.append((self._critic_params(), self.critic_opt))
+            targets = [n for n in (self.actor_target, self.q1_target, self.q2_target) if n is not None]
+            parts.append(([p for n in targets for p in n.parameters()], None))
+        return parts
+
+    def snapshot_members(self, members: Sequence[int], actor_only: bool = False) -> dict:
+        """A copy of members' rows of the weights and Adam moments (all networks and targets, or the actor's),
+        for :meth:`restore_members`: a step taken between the two then leaves those members as they were.
+
+        Adam's step count is one scalar per stacked tensor, shared by the members; it is not restored (the
+        bias correction it feeds is within 1e-3 of 1 after a few thousand steps)."""
+        idx = torch.as_tensor(list(members), dtype=torch.long)
+        rows = []
+        for params, opt in self._parts(actor_only):
+            for p in params:
+                st = opt.state.get(p, {}) if opt is not None else {}
+                rows.append((p, p.detach()[idx].clone(),
+                             {k: v[idx].clone() for k, v in st.items() if v.dim() > 0}))
+        return {"idx": idx, "actor_only": actor_only, "rows": rows}
+
+    @torch.no_grad()
+    def restore_members(self, snap: dict) -> None:
+        """Write back the rows saved by :meth:`snapshot_members`."""
+        idx = snap["idx"]
+        opts = {id(p): opt for params, opt in self._parts(snap["actor_only"]) for p in params}
+        for p, value, moments in snap["rows"]:
+            p[idx] = value
+            opt = opts.get(id(p))
+            for k, v in moments.items():
+                if opt is not None and k in opt.state.get(p, {}):
+                    opt.state[p][k][idx] = v
 
     def member_state(self, member: int) -> dict[str, torch.Tensor]:
         """A copy of one member's network weights (for inspection or export)."""

@@ -163,20 +163,26 @@ class AnnealedShaping:
             return 0.0
         return max(0.0, 1.0 - (t - self.start) / self.cfg.anneal_steps)
 
-    def extras(self, t: int, generators: Sequence[np.random.Generator], clock: Optional[np.ndarray] = None
+    def extras(self, t: int, generators: Sequence[np.random.Generator], clock: Optional[np.ndarray] = None,
+               members: Optional[np.ndarray] = None
                ) -> tuple[Optional[Callable[[], torch.Tensor]], Optional[Callable[[], torch.Tensor]]]:
         """(critic_extra, actor_extra) callables for ``PopulationTD3.update`` at step ``t`` (None when off).
 
         ``clock`` (P,): per-member annealing clocks (steps since shaping, as gated annealing counts them)
-        instead of ``t - start``; each member's terms then weigh ``1 - clock / anneal_steps``."""
-        if clock is None:
+        instead of ``t - start``; each member's terms then weigh ``1 - clock / anneal_steps``.
+        ``members`` (P,) booleans: where False, the member's terms weigh 0 (it failed the trust check)."""
+        if clock is None and (members is None or members.all()):
             w = self.weight(t)
             if w <= 0:
                 return None, None
         else:
-            w = torch.from_numpy(np.clip(1.0 - np.asarray(clock, np.float32) / max(self.cfg.anneal_steps, 1), 0, 1))
+            done = np.full(len(members), t - self.start, np.float32) if clock is None else np.asarray(clock, np.float32)
+            w = np.clip(1.0 - done / max(self.cfg.anneal_steps, 1), 0, 1)
+            if members is not None:
+                w = np.where(members, w, np.float32(0.0))
             if not bool((w > 0).any()):
                 return None, None
+            w = torch.from_numpy(w)
         c = self.cfg
         critic = (lambda: w * c.q_weight * self.losses.q_loss(generators)) if c.q_shaping and c.anneal_q else None
         actor = None
