@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 import pytest
@@ -410,6 +412,9 @@ def test_later_shaping_phases_leave_untrusted_members_alone(tmp_path):
     events_for(cfg)[1].fn(tr)
     assert all(torch.equal(a, b) for a, b in zip(before1, nets(1)))  # every network and target
     assert not all(torch.equal(a, b) for a, b in zip(before0, nets(0)))
+    tr.state["trust"]["verdict"]["0"] = False  # no member left to shape: the phase does not run
+    assert events_for(cfg)[1].fn(tr) == {"skipped": "no member trusts the heuristic", "members": [0, 1]}
+    assert all(torch.equal(a, b) for a, b in zip(before1, nets(1)))
 
 
 def test_trust_verdicts_from_real_episodes_and_resume(tmp_path):
@@ -425,3 +430,19 @@ def test_trust_verdicts_from_real_episodes_and_resume(tmp_path):
     Trainer.resume(tmp_path / "crashed", events_for).train()
     assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
     assert event_log(tmp_path / "crashed") == event_log(tmp_path / "full")
+
+
+def test_trusted_members_train_exactly_as_without_the_check(tmp_path):
+    """The check only records returns until a member fails it: trusted members' runs are unchanged."""
+    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=250, n_states=300,
+                       actor_hold=210, trust_episodes=1, trust_margin=0.0)
+    with_check = qs_config(shaping=sc, selection=None, population=2)
+    tr = create(with_check, tmp_path / "on")
+    crash_training(tr, 201)
+    tr.state["trust"]["pre"] = {"0": [-1e9], "1": [-1e9]}  # any shaped return beats these
+    tr.save_checkpoint()
+    Trainer.resume(tmp_path / "on", events_for).train()
+    assert [e["trusted"] for e in event_log(tmp_path / "on") if e["event"] == "trust"] == [True, True]
+    create(qs_config(shaping=dataclasses.replace(sc, trust_episodes=0), selection=None, population=2),
+           tmp_path / "off").train()
+    assert read_metrics(tmp_path / "on") == read_metrics(tmp_path / "off")

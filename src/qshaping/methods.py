@@ -100,6 +100,8 @@ def shaping_event(cfg: RunConfig, step: int, index: int) -> Event:
 
     def fn(tr: Trainer) -> dict[str, Any]:
         sc = tr.cfg.shaping
+        if not tr.trusted().any():  # every member failed the trust check: the program is not run again
+            return {"skipped": "no member trusts the heuristic", "members": list(tr.member_ids)}
         hs, rel = heuristic_set(tr, name)
         triples = triples_from_set(hs, tr.scaler.low, tr.scaler.high)
         gens = [SeedTree(tr.cfg.seed + m).numpy(f"shaping/{name}") for m in tr.member_ids]
