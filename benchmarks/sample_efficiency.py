@@ -50,7 +50,8 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                                 sync_targets=not args.no_sync, actor_hold=args.actor_hold,
                                 q_shaping=not args.no_q_shaping, anneal_q=args.anneal_q,
                                 anneal_q_balance=args.anneal_q_balance, hold_noise=args.hold_noise,
-                                anneal_gate=args.anneal_gate, trust_episodes=args.trust_episodes,
+                                anneal_gate=args.anneal_gate, anneal_gate_restore=args.anneal_gate_restore,
+                                trust_episodes=args.trust_episodes,
                                 trust_margin=args.trust_margin,
                                 window_n_step=args.window_n_step,
                                 window_policy_delay=args.window_policy_delay,
@@ -109,6 +110,8 @@ def main() -> None:
                     help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC balance; 0: off)")
     ap.add_argument("--anneal-gate", type=float, default=ShapingConfig().anneal_gate,
                     help="performance-gated annealing (fraction of the hold's return; 0: off)")
+    ap.add_argument("--anneal-gate-restore", type=float, default=ShapingConfig().anneal_gate_restore,
+                    help="steps the gate's clock runs back per env step while the return is below")
     ap.add_argument("--trust-episodes", type=int, default=ShapingConfig().trust_episodes,
                     help="trust check after N episodes under the shaped actor (0: off)")
     ap.add_argument("--trust-margin", type=float, default=ShapingConfig().trust_margin,
@@ -130,7 +133,7 @@ def main() -> None:
           f"variant={args.variant} q_target={args.q_target} anneal={args.anneal_steps} sync={not args.no_sync} "
           f"actor_hold={args.actor_hold} q_shaping={not args.no_q_shaping} anneal_q={args.anneal_q} "
           f"anneal_q_balance={args.anneal_q_balance} hold_noise={args.hold_noise} anneal_gate={args.anneal_gate} "
-          f"trust_episodes={args.trust_episodes} trust_margin={args.trust_margin} "
+          f"anneal_gate_restore={args.anneal_gate_restore} trust_episodes={args.trust_episodes} trust_margin={args.trust_margin} "
           f"window_n_step={args.window_n_step} "
           f"window_policy_delay={args.window_policy_delay} "
           f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter} "

@@ -109,7 +109,10 @@ def test_cli_ablation_flags_build_the_right_config():
     cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q", "--anneal-q-balance", "2.5",
                                                     "--shape-at", "5000", "7500", "--hold-noise", "0.3",
                                                     "--release-fresh-adam", "--q-filter", "--window-n-step", "5",
-                                                    "--window-policy-delay", "8", "--anneal-gate", "0.8"]))
+                                                    "--window-policy-delay", "8", "--anneal-gate", "0.8",
+                                                    "--anneal-gate-restore", "10", "--trust-episodes", "3",
+                                                    "--trust-margin", "0.5"]))
+    assert (cfg.shaping.anneal_gate_restore, cfg.shaping.trust_episodes, cfg.shaping.trust_margin) == (10, 3, 0.5)
     assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q, cfg.shaping.anneal_q_balance) == (0, True, 2.5)
     assert cfg.shaping.hold_noise == 0.3 and cfg.shaping.release_fresh_adam and cfg.shaping.q_filter
     assert (cfg.shaping.window_n_step, cfg.shaping.window_policy_delay, cfg.shaping.anneal_gate) == (5, 8, 0.8)
@@ -331,6 +334,21 @@ def test_gated_annealing_runs_each_clock_back_while_the_return_is_below_the_hold
     assert tr.gate_clock().tolist() == [61.0, 64.0]
     tr.save_checkpoint()  # the clocks and returns are part of the run's state
     assert Trainer.resume(tmp_path / "g", events_for).gate_clock().tolist() == [61.0, 64.0]
+
+
+def test_gate_restore_runs_the_clock_back_faster(tmp_path):
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=300, n_states=300,
+                       actor_hold=60, anneal_gate=0.8, anneal_gate_restore=25)
+    tr = create(qs_config(shaping=sc, selection=None, steps=400, population=1), tmp_path / "r")
+    crash_training(tr, 201)
+    tr._advance_gate([(0, -100.0, 200)])
+    tr.t = 300
+    for _ in range(40):  # past the hold the clock starts at its end (60) and runs on, one per step
+        tr._advance_gate([])
+    tr._advance_gate([(0, -500.0, 200)])
+    assert tr.gate_clock().tolist() == [75.0]
+    tr._advance_gate([])
+    assert tr.gate_clock().tolist() == [60.0]  # not below the hold's end
 
 
 def test_resume_during_gated_annealing(tmp_path):

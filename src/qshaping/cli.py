@@ -80,6 +80,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--anneal-gate", type=float, default=None, metavar="F",
                    help="performance-gated annealing: the anchor decays only while the recent training return is "
                         ">= F of the hold's (default off)")
+    g.add_argument("--anneal-gate-restore", type=float, default=None, metavar="R",
+                   help="steps the gate's clock runs back per env step while the return is below (default 1)")
     g.add_argument("--trust-episodes", type=int, default=None, metavar="N",
                    help="trust check: after N training episodes under the shaped actor, members whose return does "
                         "not beat their episodes before shaping by --trust-margin std are no longer shaped (0: off)")
@@ -128,6 +130,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "q_target": args.q_target, "anneal_steps": args.anneal_steps,
                 "actor_hold": args.actor_hold, "anneal_q": args.anneal_q,
                 "anneal_q_balance": args.anneal_q_balance, "anneal_gate": args.anneal_gate,
+                "anneal_gate_restore": args.anneal_gate_restore,
                 "trust_episodes": args.trust_episodes, "trust_margin": args.trust_margin,
                 "hold_noise": args.hold_noise, "window_n_step": args.window_n_step,
                 "window_policy_delay": args.window_policy_delay, "release_fresh_adam": args.release_fresh_adam,

@@ -126,6 +126,8 @@ class ShapingConfig:
     # the hold (ref - (1 - gate) |ref|), and runs back (the anchor grows again, up to its weight at the
     # release) while it is below. 0: the anneal follows the step count alone. See docs/shaping.md.
     anneal_gate: float = 0.0
+    # how many steps the gate's clock runs back per env step while the return is below (1: as fast as it runs on)
+    anneal_gate_restore: float = 1.0
     # > 0: the trust check. Once a member has finished this many training episodes under its shaped, held
     # actor, their mean return is compared with its episodes before the first shaping phase (uniform random
     # actions with the default learning_starts). Unless it beats them by trust_margin standard deviations of
@@ -168,6 +170,8 @@ class ShapingConfig:
                      "trust_margin"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
+        _require(math.isfinite(self.anneal_gate_restore) and self.anneal_gate_restore > 0,
+                 f"shaping.anneal_gate_restore must be > 0, got {self.anneal_gate_restore!r}")
         _require(0.0 <= self.anneal_gate <= 1.0, f"shaping.anneal_gate must be in [0, 1], got {self.anneal_gate!r}")
         _require(not self.q_filter or self.anneal_q_balance > 0,
                  "shaping.q_filter needs shaping.anneal_q_balance > 0 (its alpha, e.g. 2.5)")

@@ -317,7 +317,7 @@ class Trainer:
                 below = float(np.mean(recent)) < r - (1.0 - sh.anneal_gate) * abs(r)
             else:
                 below = False  # nothing to compare yet: anneal by the step count
-            g["clock"][m] = max(float(sh.actor_hold), clock - 1.0) if below else clock + 1.0
+            g["clock"][m] = max(float(sh.actor_hold), clock - sh.anneal_gate_restore) if below else clock + 1.0
 
     def gate_clock(self) -> Optional[np.ndarray]:
         """Per-member annealing clocks of gated annealing (None when it is off or not started)."""
