@@ -402,8 +402,17 @@ def test_trust_check_releases_the_members_whose_shaped_episodes_do_not_beat_the_
     tr.t = 202
     tr._track_trust([(0, -900.0, 1), (1, -1050.0, 1), (1, -1300.0, 400)])  # the last began before shaping
     assert tr.trusted().tolist() == [True, True]  # one shaped episode each: no verdict yet
+    shaped_actor = [p.detach().clone() for p in tr.agent.actor.parameters()]
     tr._track_trust([(0, -800.0, 1), (1, -1200.0, 1)])  # means: -850 (trusted) and -1125 (not above -1100)
     assert tr.trusted().tolist() == [True, False] and tr.held_members().tolist() == [True, False]
+    # member 1 has its actor from before shaping back (weights and Adam moments); member 0 keeps its shaped one
+    pre = torch.load(tmp_path / "t" / Trainer.PRE_SHAPING_ACTORS, weights_only=True)
+    for p, old, (value, moments) in zip(tr.agent.actor.parameters(), shaped_actor, pre["rows"]):
+        assert torch.equal(p[1], value[1]) and not torch.equal(p[1], old[1]) and torch.equal(p[0], old[0])
+        assert moments and all(torch.equal(v[1], moments[k][1]) for k, v in tr.agent.actor_opt.state[p].items()
+                               if v.dim() > 0)
+    assert all(torch.equal(a[1], v[1]) for a, (v, _) in zip(tr.agent.actor_target.parameters(),
+                                                           pre["rows"][len(shaped_actor):]))
     log = [e for e in tr.state["event_log"] if e["event"] == "trust"]
     assert [(e["member"], e["trusted"], e["bar"]) for e in log] == [(0, True, -1100.0), (1, False, -1100.0)]
     _, actor_extra = tr.annealer().extras(tr.t, tr.rng_buffer, None, tr.trusted())
@@ -464,3 +473,19 @@ def test_trusted_members_train_exactly_as_without_the_check(tmp_path):
     create(qs_config(shaping=dataclasses.replace(sc, trust_episodes=0), selection=None, population=2),
            tmp_path / "off").train()
     assert read_metrics(tmp_path / "on") == read_metrics(tmp_path / "off")
+
+
+def test_restoring_a_snapshot_taken_before_any_step_zeroes_the_moments():
+    ag = PopulationTD3(TD3Config(hidden=(8,), policy_delay=1), 3, 1, [torch.Generator().manual_seed(s) for s in (0, 1)],
+                       np.full(3, -1.0), np.full(3, 1.0))
+    snap = ag.snapshot_members([0, 1], groups=("actor", "actor_target"))
+    init = [p.detach().clone() for p in ag.actor.parameters()]
+    batch = {"obs": torch.randn(2, 16, 3), "actions": torch.rand(2, 16, 1) * 2 - 1, "rewards": torch.randn(2, 16),
+             "next_obs": torch.randn(2, 16, 3), "terminated": torch.zeros(2, 16)}
+    for k in range(3):
+        ag.update(batch, [torch.Generator().manual_seed(k) for _ in range(2)])
+    moved0 = _member_rows(ag, 0)
+    ag.restore_members(snap, rows=[1], positions=[1])
+    assert all(torch.equal(p[1], q[1]) for p, q in zip(ag.actor.parameters(), init))
+    assert all(not v[1].any() for p in ag.actor.parameters() for v in ag.actor_opt.state[p].values() if v.dim() > 0)
+    assert all(torch.equal(a, b) for a, b in zip(moved0, _member_rows(ag, 0)))

@@ -100,6 +100,8 @@ def shaping_event(cfg: RunConfig, step: int, index: int) -> Event:
 
     def fn(tr: Trainer) -> dict[str, Any]:
         sc = tr.cfg.shaping
+        if step == min(sc.at) and sc.trust_episodes > 0 and sc.trust_reset:
+            tr.save_pre_shaping_actors()  # what a member that fails the trust check gets back
         if not tr.trusted().any():  # every member failed the trust check: the program is not run again
             return {"skipped": "no member trusts the heuristic", "members": list(tr.member_ids)}
         hs, rel = heuristic_set(tr, name)

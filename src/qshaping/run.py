@@ -276,9 +276,24 @@ class Trainer:
                 bar = float(np.mean(pre) + sh.trust_margin * np.std(pre)) if pre else None
                 trusted = bar is None or float(np.mean(shaped)) > bar  # no episodes before: nothing to beat
                 tr["verdict"][m] = trusted
+                if not trusted and sh.trust_reset:
+                    self._reset_actor(p)
                 self.log_event("trust", {"member": int(m), "trusted": trusted, "shaped_mean": float(np.mean(shaped)),
                                          "pre_mean": float(np.mean(pre)) if pre else None, "bar": bar,
                                          "n_shaped": len(shaped), "n_pre": len(pre)})
+
+    PRE_SHAPING_ACTORS = "pre-shaping-actors.pt"
+
+    def save_pre_shaping_actors(self) -> None:
+        """Keep every live member's actor and actor target as they are before the first shaping phase."""
+        snap = self.agent.snapshot_members(range(len(self.member_ids)), groups=("actor", "actor_target"))
+        snap["member_ids"] = list(self.member_ids)
+        _atomic_write_bytes(self.run_dir / self.PRE_SHAPING_ACTORS, lambda fh: torch.save(snap, fh))
+
+    def _reset_actor(self, position: int) -> None:
+        snap = torch.load(self.run_dir / self.PRE_SHAPING_ACTORS, weights_only=True)
+        self.agent.restore_members(snap, rows=[snap["member_ids"].index(self.member_ids[position])],
+                                   positions=[position])
 
     def trusted(self) -> np.ndarray:
         """(P,) booleans: False for the live members that failed the trust check (no longer shaped)."""

@@ -179,7 +179,7 @@ class PopulationTD3(nn.Module):
         if self.n_updates % (policy_delay or cfg.policy_delay) == 0:
             held = np.flatnonzero(~np.broadcast_to(np.asarray(train_actor, bool), (self.n_members,)))
             if len(held) < self.n_members:
-                snap = self.snapshot_members(held, actor_only=True) if len(held) else None
+                snap = self.snapshot_members(held, groups=("actor",)) if len(held) else None
                 actor_loss = self.actor_loss(batch["obs"])
                 total = actor_loss if actor_extra is None else actor_loss + actor_extra()
                 self.actor_opt.zero_grad(set_to_none=True)
@@ -226,40 +226,41 @@ class PopulationTD3(nn.Module):
                 if st:
                     opt.state[p] = {n: (v[idx].clone() if v.dim() > 0 else v.clone()) for n, v in st.items()}
 
-    def _parts(self, actor_only: bool) -> list[tuple[list[nn.Parameter], Optional[torch.optim.Optimizer]]]:
-        parts = [(list(self.actor.parameters()), self.actor_opt)]
-        if not actor_only:
-            parts.append((self._critic_params(), self.critic_opt))
-            targets = [n for n in (self.actor_target, self.q1_target, self.q2_target) if n is not None]
-            parts.append(([p for n in targets for p in n.parameters()], None))
-        return parts
+    NET_GROUPS = ("actor", "actor_target", "critics", "critic_targets")
 
-    def snapshot_members(self, members: Sequence[int], actor_only: bool = False) -> dict:
-        """A copy of members' rows of the weights and Adam moments (all networks and targets, or the actor's),
-        for :meth:`restore_members`: a step taken between the two then leaves those members as they were.
+    def _parts(self, groups: Sequence[str]) -> list[tuple[nn.Parameter, Optional[torch.optim.Optimizer]]]:
+        """(parameter, its optimiser or None) for the named groups of :attr:`NET_GROUPS`, in a fixed order."""
+        nets = {"actor": ([self.actor], self.actor_opt), "actor_target": ([self.actor_target], None),
+                "critics": (self.critics(), self.critic_opt),
+                "critic_targets": ([q for q in (self.q1_target, self.q2_target) if q is not None], None)}
+        return [(p, nets[g][1]) for g in self.NET_GROUPS if g in groups for n in nets[g][0] for p in n.parameters()]
+
+    def snapshot_members(self, members: Sequence[int], groups: Sequence[str] = NET_GROUPS) -> dict:
+        """A copy of members' rows of the weights and Adam moments of the named network groups, for
+        :meth:`restore_members` (plain tensors: it can be saved with ``torch.save``).
 
         Adam's step count is one scalar per stacked tensor, shared by the members; it is not restored (the
         bias correction it feeds is within 1e-3 of 1 after a few thousand steps)."""
         idx = torch.as_tensor(list(members), dtype=torch.long)
         rows = []
-        for params, opt in self._parts(actor_only):
-            for p in params:
-                st = opt.state.get(p, {}) if opt is not None else {}
-                rows.append((p, p.detach()[idx].clone(),
-                             {k: v[idx].clone() for k, v in st.items() if v.dim() > 0}))
-        return {"idx": idx, "actor_only": actor_only, "rows": rows}
+        for p, opt in self._parts(groups):
+            st = opt.state.get(p, {}) if opt is not None else {}
+            rows.append((p.detach()[idx].clone(), {k: v[idx].clone() for k, v in st.items() if v.dim() > 0}))
+        return {"members": idx.tolist(), "groups": list(groups), "rows": rows}
 
     @torch.no_grad()
-    def restore_members(self, snap: dict) -> None:
-        """Write back the rows saved by :meth:`snapshot_members`."""
-        idx = snap["idx"]
-        opts = {id(p): opt for params, opt in self._parts(snap["actor_only"]) for p in params}
-        for p, value, moments in snap["rows"]:
-            p[idx] = value
-            opt = opts.get(id(p))
-            for k, v in moments.items():
-                if opt is not None and k in opt.state.get(p, {}):
-                    opt.state[p][k][idx] = v
+    def restore_members(self, snap: dict, rows: Optional[Sequence[int]] = None,
+                        positions: Optional[Sequence[int]] = None) -> None:
+        """Write back the members saved by :meth:`snapshot_members` (or the snapshot's ``rows`` into members
+        at ``positions``). Where the snapshot has no Adam moments (no step taken yet), they are zeroed."""
+        rows = list(range(len(snap["members"]))) if rows is None else list(rows)
+        positions = snap["members"] if positions is None else list(positions)
+        src, dst = torch.as_tensor(rows, dtype=torch.long), torch.as_tensor(positions, dtype=torch.long)
+        for (p, opt), (value, moments) in zip(self._parts(snap["groups"]), snap["rows"]):
+            p[dst] = value[src]
+            for k, v in (opt.state.get(p, {}) if opt is not None else {}).items():
+                if v.dim() > 0:
+                    v[dst] = moments[k][src] if k in moments else 0.0
 
     def member_state(self, member: int) -> dict[str, torch.Tensor]:
         """A copy of one member's network weights (for inspection or export)."""
