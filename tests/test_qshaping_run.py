@@ -118,6 +118,8 @@ def test_cli_ablation_flags_build_the_right_config():
     assert (cfg.shaping.window_n_step, cfg.shaping.window_policy_delay, cfg.shaping.anneal_gate) == (5, 8, 0.8)
     default = cli.config_from_args(p.parse_args(base)).shaping
     assert (default.window_n_step, default.window_policy_delay) == (0, 0)
+    assert default.trust_episodes == 3 and ShapingConfig().trust_episodes == 0  # train's default, not the config's
+    assert cli.config_from_args(p.parse_args(base + ["--trust-episodes", "0"])).shaping.trust_episodes == 0
     assert cfg.shaping.at == (5000, 7500)
     assert cli.config_from_args(p.parse_args(base)).shaping.actor_hold == ShapingConfig().actor_hold
     td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100",
@@ -132,12 +134,12 @@ def test_metaworld_tasks_default_to_their_recipe_under_the_users_options():
     p = cli.build_parser()
     base = ["train", "--task", "door-close", "--method", "qshaping", "--steps", "100"]
     sc = cli.config_from_args(p.parse_args(base)).shaping
-    assert sc == ShapingConfig(**SHAPING_DEFAULTS)
+    assert sc == ShapingConfig(**{**cli.TRAIN_SHAPING_DEFAULTS, **SHAPING_DEFAULTS})
     assert (sc.at, sc.q_shaping, sc.anneal_q_balance, sc.anneal_gate) == ((5000, 7500, 10000, 12500), False, 2.5, 0.8)
     sc = cli.config_from_args(p.parse_args(base + ["--shape-at", "5000", "--q-shaping", "--anneal-gate", "0"])).shaping
     assert (sc.at, sc.q_shaping, sc.anneal_gate, sc.anneal_q_balance) == ((5000,), True, 0.0, 2.5)
     gym = cli.config_from_args(p.parse_args(["train", "--task", "Pendulum-v1", "--method", "qshaping"])).shaping
-    assert gym == ShapingConfig()
+    assert gym == ShapingConfig(**cli.TRAIN_SHAPING_DEFAULTS)
     with pytest.raises(SystemExit):
         p.parse_args(base + ["--q-shaping", "--no-q-shaping"])
 

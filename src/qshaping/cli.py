@@ -84,7 +84,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="steps the gate's clock runs back per env step while the return is below (default 1)")
     g.add_argument("--trust-episodes", type=int, default=None, metavar="N",
                    help="trust check: after N training episodes under the shaped actor, members whose return does "
-                        "not beat their episodes before shaping by --trust-margin std are no longer shaped (0: off)")
+                        "not beat their episodes before shaping by --trust-margin std are no longer shaped "
+                        "(default 3; 0: off)")
     g.add_argument("--trust-margin", type=float, default=None, metavar="Z",
                    help="the trust check's margin, in standard deviations of the returns before shaping (default 1)")
     g.add_argument("--actor-hold", type=int, default=None,
@@ -109,6 +110,11 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-selection", action="store_true", help="ablation: keep every member")
     g.add_argument("--keep", type=int, default=None, help="members kept by selection (default population/2)")
     g.add_argument("--select-at", type=int, default=None, help="step of selection (default 15000)")
+
+
+# Where `qshaping train` departs from ShapingConfig's defaults on every task (ShapingConfig keeps the
+# paper's behaviour, so a stored config.json keeps its meaning): the trust check, measured in docs/shaping.md.
+TRAIN_SHAPING_DEFAULTS = {"trust_episodes": 3}
 
 
 def config_from_args(args: argparse.Namespace) -> RunConfig:
@@ -138,8 +144,9 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 "lambda2": args.lambda2}
         over["q_shaping"] = False if args.no_q_shaping else (True if args.q_shaping else None)
         over["policy_shaping"] = False if args.no_policy_shaping else None
-        # the task's own defaults (e.g. MetaWorld's recipe) under the user's options
-        shaping = ShapingConfig(**{**task.shaping_defaults, **{k: v for k, v in over.items() if v is not None}})
+        # train's defaults, then the task's own (e.g. MetaWorld's recipe), under the user's options
+        shaping = ShapingConfig(**{**TRAIN_SHAPING_DEFAULTS, **task.shaping_defaults,
+                                   **{k: v for k, v in over.items() if v is not None}})
     selection = None
     wants_selection = (qshaping and population > 1 and not args.no_selection) or args.keep is not None
     if wants_selection and not args.no_selection:
@@ -197,7 +204,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     common = dict(task=args.task, steps=args.steps, seed=0, td3=TD3Config(hidden=tuple(args.hidden)),
                   eval=EvalConfig(every=args.eval_every, episodes=5))
     cfgs = {"td3": RunConfig(method="td3", **common),
-            "qshaping": RunConfig(method="qshaping", shaping=ShapingConfig(heuristic="library"), **common)}
+            "qshaping": RunConfig(method="qshaping", shaping=ShapingConfig(heuristic="library", **TRAIN_SHAPING_DEFAULTS),
+                                  **common)}
     runs = {}
     for name, cfg in cfgs.items():
         run_dir = root / name
