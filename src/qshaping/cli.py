@@ -203,9 +203,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     root = Path(args.out) if args.out else Path("runs/demo")
     common = dict(task=args.task, steps=args.steps, seed=0, td3=TD3Config(hidden=tuple(args.hidden)),
                   eval=EvalConfig(every=args.eval_every, episodes=5))
+    shaping = ShapingConfig(heuristic="library", **TRAIN_SHAPING_DEFAULTS)
     cfgs = {"td3": RunConfig(method="td3", **common),
-            "qshaping": RunConfig(method="qshaping", shaping=ShapingConfig(heuristic="library", **TRAIN_SHAPING_DEFAULTS),
-                                  **common)}
+            "qshaping": RunConfig(method="qshaping", shaping=shaping, **common)}
     runs = {}
     for name, cfg in cfgs.items():
         run_dir = root / name

@@ -135,8 +135,8 @@ class ShapingConfig:
     # later shaping phases leave it alone, so plain TD3 takes over. 0: every member stays shaped.
     trust_episodes: int = 0
     trust_margin: float = 1.0
-    # a member that fails the check gets its actor (and actor target) from before the first shaping phase
-    # back, with zeroed Adam moments, so TD3 does not have to unlearn the program's actions first
+    # a member that fails the check gets its actor, actor target and actor Adam moments from before the
+    # first shaping phase back, so TD3 does not have to unlearn the program's actions first
     trust_reset: bool = True
     anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
     actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)

@@ -166,7 +166,8 @@ class PopulationTD3(nn.Module):
         ``critic_extra``/``actor_extra`` return extra per-member losses (P,) added to the TD3 losses
         (used to keep shaping terms in the loss for a while after a shaping phase). ``train_actor=False``
         holds the actor still (the critics and all targets still move): the critics then evaluate the
-        current policy by TD alone; a (P,) boolean array holds the members where it is False. ``policy_delay`` overrides ``cfg.policy_delay`` for this step.
+        current policy by TD alone; a (P,) boolean array holds the members where it is False.
+        ``policy_delay`` overrides ``cfg.policy_delay`` for this step.
         """
         cfg = self.cfg
         critic_loss, q1 = self.critic_loss(batch, noise_generators)
