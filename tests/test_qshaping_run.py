@@ -491,3 +491,17 @@ def test_restoring_a_snapshot_taken_before_any_step_zeroes_the_moments():
     assert all(torch.equal(p[1], q[1]) for p, q in zip(ag.actor.parameters(), init))
     assert all(not v[1].any() for p in ag.actor.parameters() for v in ag.actor_opt.state[p].values() if v.dim() > 0)
     assert all(torch.equal(a, b) for a, b in zip(moved0, _member_rows(ag, 0)))
+
+
+def test_a_reset_after_selection_finds_the_members_own_pre_shaping_actor(tmp_path):
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=300, n_states=300,
+                       actor_hold=100, trust_episodes=1)
+    tr = create(qs_config(shaping=sc, selection=None, steps=400, population=3), tmp_path / "s")
+    crash_training(tr, 201)
+    tr.select_members([0, 2])  # member id 2 now sits at position 1
+    tr.state["trust"]["pre"] = {"0": [0.0], "2": [0.0]}
+    tr.t = 202
+    tr._track_trust([(1, -1.0, 1)])  # member 2 fails
+    pre = torch.load(tmp_path / "s" / Trainer.PRE_SHAPING_ACTORS, weights_only=True)
+    assert pre["member_ids"] == [0, 1, 2] and tr.trusted().tolist() == [True, False]
+    assert all(torch.equal(p[1], v[2]) for p, (v, _) in zip(tr.agent.actor.parameters(), pre["rows"]))
