@@ -37,6 +37,7 @@ from qshaping.experiments.metrics import comparison_threshold, mean_curve, run_c
 from qshaping.heuristics.library import library_path
 from qshaping.methods import open_run, store_program
 from qshaping.run import run_complete
+from shaping_flags import add_anchor_and_trust_flags, anchor_and_trust_fields
 
 
 def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
@@ -49,10 +50,8 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                                 anneal_steps=args.anneal_steps, q_steps=args.q_steps, policy_steps=args.policy_steps,
                                 sync_targets=not args.no_sync, actor_hold=args.actor_hold,
                                 q_shaping=not args.no_q_shaping, anneal_q=args.anneal_q,
-                                anneal_q_balance=args.anneal_q_balance, hold_noise=args.hold_noise,
-                                anneal_gate=args.anneal_gate, anneal_gate_restore=args.anneal_gate_restore,
-                                trust_episodes=args.trust_episodes,
-                                trust_margin=args.trust_margin,
+                                hold_noise=args.hold_noise, anneal_gate_restore=args.anneal_gate_restore,
+                                **anchor_and_trust_fields(args),
                                 window_n_step=args.window_n_step,
                                 window_policy_delay=args.window_policy_delay,
                                 release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
@@ -106,16 +105,9 @@ def main() -> None:
                     help="annealed pull toward good actions only where the critic prefers them (with --anneal-q-balance)")
     ap.add_argument("--no-q-shaping", action="store_true", help="ablation: policy shaping only")
     ap.add_argument("--anneal-q", action="store_true", help="annealing keeps Eq. 1 in the critic loss too")
-    ap.add_argument("--anneal-q-balance", type=float, default=ShapingConfig().anneal_q_balance,
-                    help="scale the annealed Eq. 2 by mean|Q| / ALPHA (TD3+BC balance; 0: off)")
-    ap.add_argument("--anneal-gate", type=float, default=ShapingConfig().anneal_gate,
-                    help="performance-gated annealing (fraction of the hold's return; 0: off)")
+    add_anchor_and_trust_flags(ap)
     ap.add_argument("--anneal-gate-restore", type=float, default=ShapingConfig().anneal_gate_restore,
                     help="steps the gate's clock runs back per env step while the return is below")
-    ap.add_argument("--trust-episodes", type=int, default=ShapingConfig().trust_episodes,
-                    help="trust check after N episodes under the shaped actor (0: off)")
-    ap.add_argument("--trust-margin", type=float, default=ShapingConfig().trust_margin,
-                    help="the trust check's margin (std of the returns before shaping)")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     ap.add_argument("--critic-layer-norm", action="store_true", help="LayerNorm critics, for TD3 and Q-shaping alike")
     ap.add_argument("--n-step", type=int, default=TD3Config().n_step, help="n-step TD targets, for both methods")

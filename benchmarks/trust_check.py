@@ -20,18 +20,16 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from unbiasedness import heuristic_program, heuristic_spec  # noqa: E402
-
-from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config  # noqa: E402
-from qshaping.methods import events_for, open_run, store_program  # noqa: E402
-from qshaping.tasks import get_task  # noqa: E402
+from qshaping.cli import TRAIN_SHAPING_DEFAULTS
+from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config
+from qshaping.methods import open_run, store_program
+from qshaping.tasks import get_task
+from unbiasedness import heuristic_program, heuristic_spec  # the script's folder is on sys.path
 
 
 def verdicts(task_id: str, kind: str, args: argparse.Namespace, run_dir: Path) -> list[dict]:
@@ -58,7 +56,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--kinds", nargs="+", default=["library", "flip", "random"])
-    ap.add_argument("--trust-episodes", type=int, default=3)
+    ap.add_argument("--trust-episodes", type=int, default=TRAIN_SHAPING_DEFAULTS["trust_episodes"])
     ap.add_argument("--trust-margin", type=float, default=ShapingConfig().trust_margin)
     ap.add_argument("--budget", type=int, default=30_000,
                     help="the runs' step budget (sets the replay capacity, as in the full runs)")

@@ -48,6 +48,7 @@ from qshaping.methods import events_for, open_run, store_program, visited_states
 from qshaping.reward_shaping import RewardShapingSpec, create_reward_shaped_run, resume_reward_shaped_run
 from qshaping.run import Trainer, read_metrics, run_complete
 from qshaping.tasks import Task, get_task
+from shaping_flags import add_anchor_and_trust_flags, anchor_and_trust_fields
 
 ALL_METHODS = ("td3", "qs-library", "qs-flip", "qs-random", "rs-flip", "rs-random", "rs-library")
 DEFAULT_METHODS = ALL_METHODS[:-1]
@@ -72,9 +73,8 @@ def heuristic_program(task: Task, kind: str) -> str:
 def base_config(args: argparse.Namespace, method: str, kind: Optional[str]) -> RunConfig:
     """The run config every method shares; Q-shaping adds one shaping phase at ``--shape-at``."""
     qs = method.startswith("qs-")
-    shaping = ShapingConfig(heuristic=heuristic_spec(kind), at=tuple(args.shape_at), anneal_gate=args.anneal_gate,
-                            anneal_q_balance=args.anneal_q_balance, q_shaping=not args.no_q_shaping,
-                            trust_episodes=args.trust_episodes, trust_margin=args.trust_margin) if qs else None
+    shaping = ShapingConfig(heuristic=heuristic_spec(kind), at=tuple(args.shape_at), q_shaping=not args.no_q_shaping,
+                            **anchor_and_trust_fields(args)) if qs else None
     return RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                      population=args.seeds,
                      td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.shape_at[0]),
@@ -198,14 +198,7 @@ def main() -> None:
     ap.add_argument("--no-q-shaping", action="store_true", help="Q-shaping without Eq. 1 (as on MetaWorld)")
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
-    ap.add_argument("--anneal-gate", type=float, default=ShapingConfig().anneal_gate,
-                    help="Q-shaping's performance-gated annealing (0: off)")
-    ap.add_argument("--anneal-q-balance", type=float, default=ShapingConfig().anneal_q_balance,
-                    help="Q-shaping's balanced annealed Eq. 2 (alpha; 0: off)")
-    ap.add_argument("--trust-episodes", type=int, default=ShapingConfig().trust_episodes,
-                    help="Q-shaping's trust check after N episodes under the shaped actor (0: off)")
-    ap.add_argument("--trust-margin", type=float, default=ShapingConfig().trust_margin,
-                    help="the trust check's margin (std of the returns before shaping)")
+    add_anchor_and_trust_flags(ap)
     ap.add_argument("--rs-weight", type=float, default=1.0, help="reward-shaping bonus weight")
     ap.add_argument("--last", type=int, default=1, help="final return = mean of each seed's last N evaluations")
     ap.add_argument("--alpha", type=float, default=0.05)
