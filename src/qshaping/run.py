@@ -273,14 +273,14 @@ class Trainer:
                 if len(shaped) < sh.trust_episodes:
                     continue
                 pre = tr["pre"].get(m, [])
-                bar = float(np.mean(pre) + sh.trust_margin * np.std(pre)) if pre else None
-                trusted = bar is None or float(np.mean(shaped)) > bar  # no episodes before: nothing to beat
+                pre_mean, shaped_mean = (float(np.mean(pre)) if pre else None), float(np.mean(shaped))
+                bar = pre_mean + sh.trust_margin * float(np.std(pre)) if pre else None
+                trusted = bar is None or shaped_mean > bar  # no episodes before: nothing to beat
                 tr["verdict"][m] = trusted
                 if not trusted and sh.trust_reset:
                     self._reset_actor(p)
-                self.log_event("trust", {"member": int(m), "trusted": trusted, "shaped_mean": float(np.mean(shaped)),
-                                         "pre_mean": float(np.mean(pre)) if pre else None, "bar": bar,
-                                         "n_shaped": len(shaped), "n_pre": len(pre)})
+                self.log_event("trust", {"member": int(m), "trusted": trusted, "shaped_mean": shaped_mean,
+                                         "pre_mean": pre_mean, "bar": bar, "n_shaped": len(shaped), "n_pre": len(pre)})
 
     PRE_SHAPING_ACTORS = "pre-shaping-actors.pt"
 

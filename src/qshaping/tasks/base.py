@@ -57,8 +57,6 @@ class Task:
     q_scale: float
     max_episode_steps: int
     tags: Sequence[str] = field(default_factory=tuple)
-    # ShapingConfig values this task uses unless the user sets them (a suite's measured recipe,
-    # docs/shaping.md); empty: ShapingConfig's own defaults.
     shaping_defaults: Mapping[str, Any] = field(default_factory=dict)
 
     def make(self) -> gym.Env:
