@@ -16,7 +16,9 @@ Usage (each run in its own run folder under --out, resumable):
       [--methods td3 qshaping]
       (release options: --anneal-q-balance, --anneal-gate, --hold-noise, --window-n-step,
        --window-policy-delay, --q-filter, --release-fresh-adam; see --help)
-An existing run folder is reused only if its config.json is the requested configuration. Every shaping value
+An existing run folder is reused only if its config.json is the requested configuration; with --extend, a
+folder whose configuration differs only by a smaller budget is continued to --steps in place (copy it first
+to keep the shorter run; the extended run equals one created with the larger budget, see Trainer.resume). Every shaping value
 is a flag here (a task's own defaults, e.g. MetaWorld's recipe in `qshaping train`, are not applied), so the
 commands in docs/ keep meaning what they meant. The MetaWorld recipe is
   --shape-at 5000 7500 10000 12500 --no-q-shaping --anneal-q-balance 2.5 --anneal-gate 0.8
@@ -25,6 +27,7 @@ commands in docs/ keep meaning what they meant. The MetaWorld recipe is
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -35,8 +38,8 @@ import torch
 from qshaping.config import EvalConfig, RunConfig, SelectionConfig, ShapingConfig, TD3Config, load_config
 from qshaping.experiments.metrics import comparison_threshold, mean_curve, run_curves, steps_to_threshold
 from qshaping.heuristics.library import library_path
-from qshaping.methods import open_run, store_program
-from qshaping.run import run_complete
+from qshaping.methods import events_for, open_run, store_program
+from qshaping.run import Trainer, run_complete
 from shaping_flags import add_anchor_and_trust_flags, anchor_and_trust_fields
 
 
@@ -63,11 +66,15 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                     eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes),
                     shaping=shaping, selection=selection)
     run_dir = out / method
-    if (run_dir / "config.json").exists() and load_config(run_dir / "config.json") != cfg:
-        raise SystemExit(f"{run_dir} holds a run with another configuration; use another --out")
-    if run_complete(run_dir):
+    extend = False
+    if (run_dir / "config.json").exists() and (old := load_config(run_dir / "config.json")) != cfg:
+        extend = args.extend and old.steps < cfg.steps and dataclasses.replace(old, steps=cfg.steps) == cfg
+        if not extend:
+            raise SystemExit(f"{run_dir} holds a run with another configuration; use another --out"
+                             + ("" if args.extend else " (or --extend, if only its budget is smaller)"))
+    if run_complete(run_dir) and not extend:
         return run_dir
-    tr = open_run(cfg, run_dir)
+    tr = Trainer.resume(run_dir, events_for, steps=cfg.steps) if extend else open_run(cfg, run_dir)
     if qs and tr.t == 0:  # the hand-written library program (provenance: qshaping developers), no provider
         store_program(run_dir, library_path(args.task).read_text())
     t0 = time.time()
@@ -116,6 +123,8 @@ def main() -> None:
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--methods", nargs="+", default=["td3", "qshaping"])
     ap.add_argument("--out", default=None)
+    ap.add_argument("--extend", action="store_true",
+                    help="continue run folders that differ from the request only by a smaller budget")
     args = ap.parse_args()
     args.population = args.population or args.seeds
     torch.set_num_threads(1)

@@ -96,3 +96,21 @@ def test_n_step_does_not_run_across_the_ring_head():
     assert steps == {2: 3.0, 3: 3.0, 4: 2.0, 5: 1.0}
     with pytest.raises(ValueError, match="n_step"):
         buf.sample(2, gens, n_step=0)
+
+
+@pytest.mark.parametrize("n_added", [3, 5, 7])
+def test_growing_keeps_the_transitions_oldest_first_and_goes_on_after_them(n_added):
+    small = PopulationReplayBuffer(2, capacity=5, obs_dim=3, act_dim=1)
+    fill(small, n_added, 2)
+    big = PopulationReplayBuffer(2, capacity=9, obs_dim=3, act_dim=1)
+    with pytest.raises(ValueError, match="capacity 5"):
+        big.load_state_dict(small.state_dict())  # only on request
+    big.load_state_dict(small.state_dict(), grow=True)
+    kept = list(range(max(0, n_added - 5), n_added))
+    assert big.size == len(kept) and big.pos == len(kept)
+    assert big.states(0)[:, 0].tolist() == kept
+    o = np.full((2, 3), 100, np.float32)
+    big.add(o, np.zeros((2, 1), np.float32), np.zeros(2, np.float32), o, np.zeros(2, np.float32))
+    assert big.states(1)[:, 0].tolist() == [1000 + k for k in kept] + [100]
+    with pytest.raises(ValueError, match="capacity 9"):
+        small.load_state_dict(big.state_dict(), grow=True)  # never shrinks

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
+
 from qshaping import cli
+from qshaping.run import read_metrics
 
 
 def test_tasks_lists_all_twenty(capsys):
@@ -26,6 +29,17 @@ def test_bad_values_and_non_runs_are_clear_errors(capsys, tmp_path):
     assert "steps must be >= 1" in capsys.readouterr().err
     assert cli.main(["train", "--resume", str(tmp_path)]) == 2
     assert "not a run folder" in capsys.readouterr().err
+
+
+def test_resume_with_steps_extends_a_finished_run_and_refuses_to_cut_it(capsys, tmp_path):
+    r = tmp_path / "r"
+    assert cli.main(["train", "--steps", "50", "--hidden", "8", "--learning-starts", "20", "--eval-every", "25",
+                     "--eval-episodes", "1", "--out", str(r), "--no-progress"]) == 0
+    assert cli.main(["train", "--resume", str(r), "--steps", "40", "--no-progress"]) == 2
+    assert "extended, not cut" in capsys.readouterr().err
+    assert cli.main(["train", "--resume", str(r), "--steps", "75", "--no-progress"]) == 0
+    steps = [int(row["step"]) for row in read_metrics(r)]
+    assert steps == [25, 50, 75] and json.loads((r / "status.json").read_text())["status"] == "complete"
 
 
 def test_existing_run_is_never_overwritten(capsys, tmp_path):

@@ -98,6 +98,14 @@ def test_resume_in_every_phase_equals_uninterrupted(tmp_path, monkeypatch, where
     assert event_log(tmp_path / "crashed") == event_log(full_run)
 
 
+def test_extending_a_run_before_its_selection_equals_the_longer_run(tmp_path, full_run):
+    """A 400-step Q-shaping run (shaped, annealing, selection due at 400) extended to 600."""
+    create(qs_config(steps=400), tmp_path / "ext").train()
+    Trainer.resume(tmp_path / "ext", events_for, steps=600).train()
+    assert read_metrics(tmp_path / "ext") == read_metrics(full_run)
+    assert event_log(tmp_path / "ext") == event_log(full_run)
+
+
 def test_cli_ablation_flags_build_the_right_config():
     p = cli.build_parser()
     base = ["train", "--task", "Pendulum-v1", "--method", "qshaping", "--steps", "100"]

@@ -70,6 +70,24 @@ def test_train_until_stops_with_a_checkpoint_and_resumes_to_the_same_numbers(tmp
     assert read_metrics(tmp_path / "staged") == full and run_complete(tmp_path / "staged")
 
 
+@pytest.mark.parametrize("buffer_size", [1_000_000, 250])
+def test_extending_a_finished_run_equals_a_run_created_with_the_longer_budget(tmp_path, buffer_size):
+    """The replay capacity min(buffer_size, steps) grows with the budget (1e6) or stays (250) either way."""
+    cfg = tiny_config(population=2, td3={"buffer_size": buffer_size})
+    full = run(cfg, tmp_path / "full")
+    short = run(dataclasses.replace(cfg, steps=400), tmp_path / "ext")
+    assert run_complete(tmp_path / "ext") and short == full[:len(short)]
+    ext = Trainer.resume(tmp_path / "ext", steps=600)
+    assert ext.t == 400 and ext.buffer.capacity == min(buffer_size, 600) and not run_complete(tmp_path / "ext")
+    ext.train()
+    assert read_metrics(tmp_path / "ext") == full and run_complete(tmp_path / "ext")
+    assert json.loads((tmp_path / "ext" / "config.json").read_text())["steps"] == 600
+    prov = json.loads((tmp_path / "ext" / "provenance.json").read_text())
+    assert [(e["from_steps"], e["to_steps"]) for e in prov["extended"]] == [(400, 600)]
+    with pytest.raises(RunError, match="extended, not cut"):
+        Trainer.resume(tmp_path / "ext", steps=500)
+
+
 TRAIN_ARGS = ["--task", "Pendulum-v1", "--steps", "3000", "--seed", "4", "--population", "2", "--hidden", "16", "16",
               "--batch-size", "16", "--learning-starts", "100", "--eval-every", "1000", "--eval-episodes", "2",
               "--checkpoint-every", "250", "--no-progress"]

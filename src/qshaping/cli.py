@@ -164,7 +164,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     _set_threads(args.threads)
     if args.resume:
-        trainer = Trainer.resume(Path(args.resume), events_for)
+        trainer = Trainer.resume(Path(args.resume), events_for, steps=args.steps)
         print(f"resuming {args.resume} at step {trainer.t}/{trainer.cfg.steps}", file=sys.stderr)
     else:
         cfg = config_from_args(args)
@@ -320,7 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train one run (or --resume one)")
     add_run_options(p)
     p.add_argument("--out", default=None, help="run folder (default runs/<task>-<method>-...)")
-    p.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue a killed run from its checkpoint")
+    p.add_argument("--resume", metavar="RUN_DIR", default=None,
+                   help="continue a killed run from its checkpoint; with --steps N, extend it to a budget of N")
     p.add_argument("--threads", type=int, default=int(os.environ.get("QSHAPING_THREADS", "1")))
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(fn=cmd_train)

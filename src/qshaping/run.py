@@ -28,7 +28,7 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
@@ -170,14 +170,33 @@ class Trainer:
 
     @classmethod
     def resume(cls, run_dir: Path, events_for: Callable[[RunConfig], Sequence[Event]] = lambda cfg: (),
-               task: Optional[Task] = None, eval_task: Optional[Task] = None) -> "Trainer":
+               task: Optional[Task] = None, eval_task: Optional[Task] = None,
+               steps: Optional[int] = None) -> "Trainer":
         """Continue the run in ``run_dir`` from its latest complete checkpoint (or from scratch if none).
+
+        ``steps`` larger than the run's budget extends the run (finished or not) to that budget, in place:
+        config.json gets the new ``steps`` and provenance.json an ``extended`` entry. Nothing in a run depends
+        on its budget except the replay capacity ``min(buffer_size, steps)``, and a buffer no larger than the
+        old budget has never overwritten a transition, so the extended run trains exactly as a run created
+        with the larger budget (tested). The one visible difference: an old end off the evaluation grid keeps
+        its evaluation row.
 
         ``task``/``eval_task`` are needed only for runs created with custom Task objects."""
         run_dir = Path(run_dir)
         if not (run_dir / "config.json").exists():
             raise RunError(f"{run_dir} is not a run folder (no config.json)")
         cfg = load_config(run_dir / "config.json")
+        if steps is not None and steps != cfg.steps:
+            if steps < cfg.steps:
+                raise RunError(f"{run_dir} has a budget of {cfg.steps} steps; a run can be extended, not cut "
+                               f"(asked for {steps})")
+            old, cfg = cfg.steps, replace(cfg, steps=int(steps))
+            save_config(cfg, run_dir / "config.json")
+            prov_path, now = run_dir / "provenance.json", provenance(cfg)
+            prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
+            prov.setdefault("extended", []).append({"from_steps": old, "to_steps": cfg.steps,
+                                                   "git_commit": now["git_commit"], "at": now["started"]})
+            atomic_write_text(prov_path, json.dumps(prov, indent=2) + "\n")
         trainer = cls(cfg, run_dir, events_for(cfg), task, eval_task)
         ckpt = trainer._latest_checkpoint()
         if ckpt is not None:
@@ -558,7 +577,7 @@ class Trainer:
         self.eval_env_steps, self.metrics_rows = st["eval_env_steps"], st["metrics_rows"]
         self.done_events, self.state = list(st["done_events"]), st["state"]
         self.agent.load_full_state(st["agent"])
-        self.buffer.load_state_dict(st["buffer"])
+        self.buffer.load_state_dict(st["buffer"], grow=True)  # a larger capacity: the run was extended
         self.envs.load_state_dict(st["envs"])
         for name in ("rng_explore", "rng_noise", "rng_buffer"):
             for g, s in zip(getattr(self, name), st[name]):

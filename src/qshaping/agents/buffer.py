@@ -95,12 +95,18 @@ class PopulationReplayBuffer:
         return {"pos": self.pos, "size": n, "capacity": self.capacity, "n_members": self.n_members,
                 **{name: torch.from_numpy(np.ascontiguousarray(getattr(self, name)[:, :n])) for name in FIELDS}}
 
-    def load_state_dict(self, state: dict) -> None:
-        """Restore from :meth:`state_dict` (capacity and member count must match)."""
-        if state["capacity"] != self.capacity or state["n_members"] != self.n_members:
+    def load_state_dict(self, state: dict, grow: bool = False) -> None:
+        """Restore from :meth:`state_dict` (capacity and member count must match).
+
+        ``grow`` also takes a buffer of smaller capacity, oldest transition first, with room after it. That
+        equals a buffer built with this capacity only if the saved one never overwrote a transition; the
+        caller knows (a run extended to a longer budget, see ``Trainer.resume``)."""
+        same = state["capacity"] == self.capacity
+        if state["n_members"] != self.n_members or not (same or (grow and state["capacity"] < self.capacity)):
             raise ValueError(f"buffer checkpoint has capacity {state['capacity']} x {state['n_members']} members, "
                              f"this buffer {self.capacity} x {self.n_members}")
-        n = state["size"]
+        n, pos = state["size"], state["pos"]
         for name in FIELDS:
-            getattr(self, name)[:, :n] = state[name].numpy()
-        self.pos, self.size = state["pos"], n
+            data = state[name].numpy()
+            getattr(self, name)[:, :n] = data if same else np.roll(data, -pos, axis=1)  # oldest first
+        self.pos, self.size = (pos if same else n), n
