@@ -204,7 +204,11 @@ def main() -> None:
     ap.add_argument("--alpha", type=float, default=0.05)
     ap.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=ALL_METHODS)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--pool", nargs="+", metavar="DIR", default=None,
+                    help="train nothing: pool the finished comparisons in these folders (disjoint seed groups)")
     args = ap.parse_args()
+    if args.pool:
+        return pool([Path(d) for d in args.pool], args.alpha)
     torch.set_num_threads(1)
     out = Path(args.out or f"benchmarks/results/unbiased-{args.task}")
     out.mkdir(parents=True, exist_ok=True)
@@ -216,7 +220,20 @@ def main() -> None:
     dirs = {m: run_method(m, args, out) for m in args.methods}
     finals = {m: final_returns(d, args.last) for m, d in dirs.items()}
 
-    print(f"\nfinal eval return (true reward; mean of the last {args.last} evaluation(s) per seed)")
+    table, lines, claim = report(finals, args.alpha, args.last)
+    for m, d in dirs.items():
+        rows = read_metrics(d)
+        steps = sorted({int(r["step"]) for r in rows})
+        curve = [np.mean([float(r["return_mean"]) for r in rows if int(r["step"]) == s]) for s in steps]
+        print(f"{m:11s} curve: " + " ".join(f"{s}:{c:.0f}" for s, c in zip(steps, curve)))
+    print_verdict(lines, claim, args.alpha, args.seeds)
+    (out / "summary.json").write_text(json.dumps({"final": table, "verdict": lines, "claim_supported": claim,
+                                                  "args": vars(args)}, indent=2) + "\n")
+
+
+def report(finals: dict[str, np.ndarray], alpha: float, last: int) -> tuple[dict, list[str], Optional[bool]]:
+    """Print the final-return table; return it with the verdict lines and the claim's status."""
+    print(f"\nfinal eval return (true reward; mean of the last {last} evaluation(s) per seed)")
     print(f"{'method':11s} {'mean':>9s} {'std':>8s} {'95% CI':>21s}   per seed")
     table = {}
     for m, v in finals.items():
@@ -224,23 +241,45 @@ def main() -> None:
         table[m] = {**s, "per_seed": v.tolist()}
         print(f"{m:11s} {s['mean']:9.1f} {s['std']:8.1f} [{s['ci_low']:9.1f}, {s['ci_high']:9.1f}]   "
               + " ".join(f"{x:.1f}" for x in v))
-    for m, d in dirs.items():
-        rows = read_metrics(d)
-        steps = sorted({int(r["step"]) for r in rows})
-        curve = [np.mean([float(r["return_mean"]) for r in rows if int(r["step"]) == s]) for s in steps]
-        print(f"{m:11s} curve: " + " ".join(f"{s}:{c:.0f}" for s, c in zip(steps, curve)))
+    return (table, *verdicts(finals, alpha))
 
-    lines, claim = verdicts(finals, args.alpha)
-    print(f"\nverdict (alpha={args.alpha}; Q-shaping with a corrupt heuristic should not be lower than TD3, "
+
+def print_verdict(lines: list[str], claim: Optional[bool], alpha: float, seeds: int) -> None:
+    print(f"\nverdict (alpha={alpha}; Q-shaping with a corrupt heuristic should not be lower than TD3, "
           f"reward shaping with it should be):")
     for line in lines:
         print("  " + line)
-    if args.seeds < 3:
-        print(f"  note: {args.seeds} seeds per method give a Welch test very little power; prefer >= 5")
+    if seeds < 3:
+        print(f"  note: {seeds} seeds per method give a Welch test very little power; prefer >= 5")
     print("  CLAIM " + {True: "SUPPORTED", False: "NOT SUPPORTED", None: "NOT TESTED"}[claim]
           + " on this task and budget")
-    (out / "summary.json").write_text(json.dumps({"final": table, "verdict": lines, "claim_supported": claim,
-                                                  "args": vars(args)}, indent=2) + "\n")
+
+
+# arguments that may differ between the pooled comparisons (the seeds and where the runs are)
+POOL_FREE = ("seed", "seeds", "out", "methods", "pool")
+
+
+def pool(folders: list[Path], alpha: float) -> None:
+    """Pool finished comparisons over disjoint seed groups (their summary.json) into one verdict per method.
+
+    Only the methods every folder has are pooled; the folders must agree on every other argument."""
+    sums = [json.loads((f / "summary.json").read_text()) for f in folders]
+    base = {k: v for k, v in sums[0]["args"].items() if k not in POOL_FREE}
+    seeds: list[int] = []
+    for f, s in zip(folders, sums):
+        other = {k: v for k, v in s["args"].items() if k not in POOL_FREE}
+        if other != base:
+            diff = sorted(k for k in set(base) | set(other) if base.get(k) != other.get(k))
+            raise SystemExit(f"{f} was run with other settings ({', '.join(diff)}); only seed groups can be pooled")
+        seeds += range(s["args"]["seed"], s["args"]["seed"] + s["args"]["seeds"])
+    if len(set(seeds)) != len(seeds):
+        raise SystemExit(f"the folders' seed groups overlap: {sorted(seeds)}")
+    methods = [m for m in sums[0]["final"] if all(m in s["final"] for s in sums)]
+    print(f"{base['task']}: {base['steps']} steps, pooled seeds {sorted(seeds)} from {len(folders)} folders; "
+          f"methods {' '.join(methods)}")
+    finals = {m: np.concatenate([np.asarray(s["final"][m]["per_seed"]) for s in sums]) for m in methods}
+    _, lines, claim = report(finals, alpha, base["last"])
+    print_verdict(lines, claim, alpha, len(seeds))
 
 
 if __name__ == "__main__":
