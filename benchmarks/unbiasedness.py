@@ -245,6 +245,7 @@ def report(finals: dict[str, np.ndarray], alpha: float, last: int) -> tuple[dict
 
 
 def print_verdict(lines: list[str], claim: Optional[bool], alpha: float, seeds: int) -> None:
+    """Print the verdict lines, a warning when there are too few seeds, and the claim's status."""
     print(f"\nverdict (alpha={alpha}; Q-shaping with a corrupt heuristic should not be lower than TD3, "
           f"reward shaping with it should be):")
     for line in lines:
