@@ -19,8 +19,8 @@ Usage (each run in its own run folder under --out, resumable):
 An existing run folder is reused only if its config.json is the requested configuration; with --extend, a
 folder whose configuration differs only by a smaller budget is continued to --steps in place (copy it first
 to keep the shorter run; the extended run equals one created with the larger budget, see Trainer.resume).
-Every shaping value is a flag here (a task's own defaults, e.g. MetaWorld's recipe in `qshaping train`, are not applied), so the
-commands in docs/ keep meaning what they meant. The MetaWorld recipe is
+Every shaping value is a flag here (a task's own defaults, e.g. MetaWorld's recipe in `qshaping train`, are
+not applied), so the commands in docs/ keep meaning what they meant. The MetaWorld recipe is
   --shape-at 5000 7500 10000 12500 --no-q-shaping --anneal-q-balance 2.5 --anneal-gate 0.8
 """
 
