@@ -1,0 +1,54 @@
+"""benchmarks/unbiasedness.py --pool: pooling finished comparisons over disjoint seed groups."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def _unbiasedness():
+    sys.path.insert(0, str(BENCH))  # its sibling module shaping_flags
+    try:
+        spec = importlib.util.spec_from_file_location("unbiasedness_under_test", BENCH / "unbiasedness.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+    finally:
+        sys.path.remove(str(BENCH))
+
+
+def _comparison(path: Path, seed: int, finals: dict[str, list[float]], **args) -> Path:
+    path.mkdir()
+    base = {"task": "door-close", "steps": 30000, "seed": seed, "seeds": 2, "last": 1, "rs_weight": 1.0,
+            "out": str(path), "methods": list(finals), "pool": None, **args}
+    (path / "summary.json").write_text(json.dumps({"final": {m: {"per_seed": v} for m, v in finals.items()},
+                                                   "args": base}))
+    return path
+
+
+def test_pool_concatenates_the_groups_and_tests_them_as_one(tmp_path, capsys):
+    ub = _unbiasedness()
+    a = _comparison(tmp_path / "a", 0, {"td3": [900.0, 1000.0], "rs-flip": [20.0, 30.0], "qs-flip": [950.0, 990.0]})
+    b = _comparison(tmp_path / "b", 2, {"td3": [1100.0, 950.0], "rs-flip": [25.0, 40.0]})
+    ub.pool([a, b], alpha=0.05)
+    out = capsys.readouterr().out
+    assert "pooled seeds [0, 1, 2, 3]" in out and "methods td3 rs-flip" in out
+    assert "qs-flip" not in out  # only in one folder: not pooled
+    assert "rs-flip     vs td3: significantly LOWER" in out and "CLAIM SUPPORTED" in out
+
+
+def test_pool_refuses_overlapping_seeds_and_other_settings(tmp_path):
+    ub = _unbiasedness()
+    a = _comparison(tmp_path / "a", 0, {"td3": [1.0, 2.0]})
+    b = _comparison(tmp_path / "b", 1, {"td3": [1.0, 2.0]})
+    with pytest.raises(SystemExit, match="overlap"):
+        ub.pool([a, b], alpha=0.05)
+    c = _comparison(tmp_path / "c", 4, {"td3": [1.0, 2.0]}, rs_weight=10.0)
+    with pytest.raises(SystemExit, match="rs_weight"):
+        ub.pool([a, c], alpha=0.05)
