@@ -56,16 +56,16 @@ def main() -> None:
         print(f"{m:10s} seeds {sorted(seeds[m])}\n{'':10s} mean curve: {curve}")
     print(f"{'method':10s} {'first/agent':>12s} {'sustained/agent':>16s} {'first/cost':>11s} {'sustained/cost':>15s} "
           f"{'seeds sustained':>16s}")
+    hits = {m: [sustained_hit(cv.steps, cv.returns, thr) for cv in c] for m, c in curves.items()}
     for m, c in curves.items():
         r = steps_to_threshold(c, thr)
         fmt = [("never" if r[k] is None else f"{r[k]:.0f}") for k in
                ("first_steps", "sustained_steps", "first_cost", "sustained_cost")]
-        per_seed = sum(sustained_hit(cv.steps, cv.returns, thr) is not None for cv in c)
+        per_seed = sum(h is not None for h in hits[m])
         print(f"{m:10s} {fmt[0]:>12s} {fmt[1]:>16s} {fmt[2]:>11s} {fmt[3]:>15s} {per_seed:>10d} of {len(c)}")
-    for m, c in curves.items():
-        hits = [sustained_hit(cv.steps, cv.returns, thr) for cv in c]
+    for m in curves:
         print(f"{m:10s} per seed, sustained from: " + " ".join(
-            f"{s}:{'never' if h is None else int(h)}" for s, h in sorted(zip(seeds[m], hits))))
+            f"{s}:{'never' if h is None else int(h)}" for s, h in sorted(zip(seeds[m], hits[m]))))
     finals = {m: np.array([cv.returns[-1] for cv in c]) for m, c in curves.items()}
     print("final return per method: " + ", ".join(f"{m} {v.mean():.0f} +- {v.std(ddof=1) if len(v) > 1 else 0:.0f}"
                                                  for m, v in finals.items()))
