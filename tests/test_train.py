@@ -88,6 +88,17 @@ def test_extending_a_finished_run_equals_a_run_created_with_the_longer_budget(tm
         Trainer.resume(tmp_path / "ext", steps=500)
 
 
+
+def test_a_damaged_checkpoint_is_reported_and_an_extension_leaves_the_folder_as_it_was(tmp_path):
+    cfg = dataclasses.replace(tiny_config(), steps=400)
+    run(cfg, tmp_path / "r")
+    before = {n: (tmp_path / "r" / n).read_bytes() for n in ("config.json", "provenance.json", "metrics.csv")}
+    for ck in (tmp_path / "r" / "checkpoints").glob("ckpt-*.pt"):
+        ck.write_bytes(b"not a checkpoint")
+    with pytest.raises(RunError, match="cannot read checkpoint"):
+        Trainer.resume(tmp_path / "r", steps=600)
+    assert {n: (tmp_path / "r" / n).read_bytes() for n in before} == before
+
 TRAIN_ARGS = ["--task", "Pendulum-v1", "--steps", "3000", "--seed", "4", "--population", "2", "--hidden", "16", "16",
               "--batch-size", "16", "--learning-starts", "100", "--eval-every", "1000", "--eval-episodes", "2",
               "--checkpoint-every", "250", "--no-progress"]

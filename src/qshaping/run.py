@@ -186,21 +186,23 @@ class Trainer:
         if not (run_dir / "config.json").exists():
             raise RunError(f"{run_dir} is not a run folder (no config.json)")
         cfg = load_config(run_dir / "config.json")
+        old_steps = cfg.steps
         if steps is not None and steps != cfg.steps:
             if steps < cfg.steps:
                 raise RunError(f"{run_dir} has a budget of {cfg.steps} steps; a run can be extended, not cut "
                                f"(asked for {steps})")
-            old, cfg = cfg.steps, replace(cfg, steps=int(steps))
-            save_config(cfg, run_dir / "config.json")
-            prov_path, now = run_dir / "provenance.json", provenance(cfg)
-            prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
-            prov.setdefault("extended", []).append({"from_steps": old, "to_steps": cfg.steps,
-                                                   "git_commit": now["git_commit"], "at": now["started"]})
-            atomic_write_text(prov_path, json.dumps(prov, indent=2) + "\n")
+            cfg = replace(cfg, steps=int(steps))
         trainer = cls(cfg, run_dir, events_for(cfg), task, eval_task)
         ckpt = trainer._latest_checkpoint()
         if ckpt is not None:
             trainer._load_checkpoint(ckpt)
+        if cfg.steps != old_steps:  # only after the checkpoint loaded: a failed load leaves the folder as it was
+            save_config(cfg, run_dir / "config.json")
+            prov_path, now = run_dir / "provenance.json", provenance(cfg)
+            prov = json.loads(prov_path.read_text()) if prov_path.exists() else {}
+            prov.setdefault("extended", []).append({"from_steps": old_steps, "to_steps": cfg.steps,
+                                                   "git_commit": now["git_commit"], "at": now["started"]})
+            atomic_write_text(prov_path, json.dumps(prov, indent=2) + "\n")
         trainer._truncate_metrics()
         trainer._write_status("running")
         return trainer
