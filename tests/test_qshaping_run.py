@@ -152,6 +152,20 @@ def test_metaworld_tasks_default_to_their_recipe_under_the_users_options():
         p.parse_args(base + ["--q-shaping", "--no-q-shaping"])
 
 
+@pytest.mark.parametrize("method", ["td3", "qshaping", "ddpg"])
+def test_metaworld_runs_share_the_tasks_td3_backbone_under_the_users_options(method):
+    p = cli.build_parser()
+    base = ["train", "--task", "window-close", "--method", method, "--steps", "100"]
+    td3 = cli.config_from_args(p.parse_args(base)).td3
+    ref = TD3Config.ddpg() if method == "ddpg" else TD3Config()
+    assert td3.n_step == 20 and td3.policy_delay == (1 if method == "ddpg" else 8)
+    assert dataclasses.replace(td3, n_step=ref.n_step, policy_delay=ref.policy_delay) == ref  # nothing else moves
+    mine = cli.config_from_args(p.parse_args(base + ["--n-step", "1", "--policy-delay", "2"])).td3
+    assert (mine.n_step, mine.policy_delay) == (1, 2)
+    gym = cli.config_from_args(p.parse_args(["train", "--task", "Pendulum-v1", "--method", method])).td3
+    assert gym == ref
+
+
 def test_ablated_phases_leave_the_networks_alone(tmp_path):
     sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, q_shaping=False, policy_shaping=False,
                        sync_targets=False, n_states=300)

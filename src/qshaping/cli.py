@@ -60,7 +60,10 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--learning-starts", type=int, default=None)
     p.add_argument("--critic-layer-norm", action="store_true", default=None,
                    help="LayerNorm after the critics' hidden layers (every method alike)")
-    p.add_argument("--n-step", type=int, default=None, help="n-step TD targets (every method alike; default 1)")
+    p.add_argument("--n-step", type=int, default=None,
+                   help="n-step TD targets (every method alike; default 1, MetaWorld 20)")
+    p.add_argument("--policy-delay", type=int, default=None,
+                   help="TD3's actor update every K critic updates (TD3 and Q-shaping alike; default 2, MetaWorld 8)")
     p.add_argument("--eval-every", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--checkpoint-every", type=int, default=0)
@@ -122,9 +125,15 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     task = get_task(args.task)  # unknown tasks fail here, before anything is created
     td3_over = {k: v for k, v in {"hidden": tuple(args.hidden) if args.hidden else None,
                                   "batch_size": args.batch_size, "learning_starts": args.learning_starts,
-                                  "critic_layer_norm": args.critic_layer_norm, "n_step": args.n_step}.items()
+                                  "critic_layer_norm": args.critic_layer_norm, "n_step": args.n_step,
+                                  "policy_delay": args.policy_delay}.items()
                 if v is not None}
-    td3 = TD3Config.ddpg(**td3_over) if args.method == "ddpg" else TD3Config(**td3_over)
+    backbone = dict(task.td3_defaults)  # the task's backbone (e.g. MetaWorld's), under the user's options
+    if args.method == "ddpg":
+        backbone.pop("policy_delay", None)  # DDPG updates its actor at every step by definition
+        td3 = TD3Config.ddpg(**{**backbone, **td3_over})
+    else:
+        td3 = TD3Config(**{**backbone, **td3_over})
     ev = EvalConfig(**{k: v for k, v in {"every": args.eval_every, "episodes": args.eval_episodes}.items()
                        if v is not None})
     qshaping = args.method == "qshaping"

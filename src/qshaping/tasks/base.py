@@ -41,6 +41,9 @@ class Task:
         max_episode_steps: episode length limit (truncation).
         shaping_defaults: ``ShapingConfig`` fields that default differently on this task (``qshaping train``
             applies them under the user's own options).
+        td3_defaults: ``TD3Config`` fields that default differently on this task, for every method on the TD3
+            backbone alike, so baselines and Q-shaping share it (``qshaping train`` applies them under the
+            user's own options; DDPG keeps its actor update at every step).
     """
 
     id: str
@@ -58,6 +61,7 @@ class Task:
     max_episode_steps: int
     tags: Sequence[str] = field(default_factory=tuple)
     shaping_defaults: Mapping[str, Any] = field(default_factory=dict)
+    td3_defaults: Mapping[str, Any] = field(default_factory=dict)
 
     def make(self) -> gym.Env:
         """Build a fresh env; checks its spaces against the task's declared sizes."""
