@@ -40,7 +40,8 @@ from qshaping.experiments.metrics import comparison_threshold, mean_curve, run_c
 from qshaping.heuristics.library import library_path
 from qshaping.methods import events_for, open_run, store_program
 from qshaping.run import Trainer, run_complete
-from shaping_flags import add_anchor_and_trust_flags, anchor_and_trust_fields
+from shaping_flags import (add_anchor_and_trust_flags, add_backbone_flags, anchor_and_trust_fields,
+                           backbone_fields)
 
 
 def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
@@ -61,8 +62,7 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                     population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts,
-                                               critic_layer_norm=args.critic_layer_norm, n_step=args.n_step,
-                                               policy_delay=args.policy_delay),
+                                               critic_layer_norm=args.critic_layer_norm, **backbone_fields(args)),
                     eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes),
                     shaping=shaping, selection=selection)
     run_dir = out / method
@@ -117,8 +117,7 @@ def main() -> None:
                     help="steps the gate's clock runs back per env step while the return is below")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     ap.add_argument("--critic-layer-norm", action="store_true", help="LayerNorm critics, for TD3 and Q-shaping alike")
-    ap.add_argument("--n-step", type=int, default=TD3Config().n_step, help="n-step TD targets, for both methods")
-    ap.add_argument("--policy-delay", type=int, default=TD3Config().policy_delay, help="TD3 policy delay, for both")
+    add_backbone_flags(ap)
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--methods", nargs="+", default=["td3", "qshaping"])

@@ -22,7 +22,7 @@ p >= alpha), reward-shaping-with-corrupt should be (p < alpha).
 
 Usage (each method's run in its own resumable folder under --out; finished runs are reused):
   python benchmarks/unbiasedness.py --task Pendulum-v1 --steps 20000 --seeds 2 [--methods td3 qs-flip rs-flip]
-      [--rs-weight 1.0] [--shape-at 5000] [--hidden 256 256] [--out DIR]
+      [--rs-weight 1.0] [--shape-at 5000] [--hidden 256 256] [--n-step N] [--policy-delay K] [--out DIR]
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ from qshaping.methods import events_for, open_run, store_program, visited_states
 from qshaping.reward_shaping import RewardShapingSpec, create_reward_shaped_run, resume_reward_shaped_run
 from qshaping.run import Trainer, read_metrics, run_complete
 from qshaping.tasks import Task, get_task
-from shaping_flags import add_anchor_and_trust_flags, anchor_and_trust_fields
+from shaping_flags import (add_anchor_and_trust_flags, add_backbone_flags, anchor_and_trust_fields,
+                           backbone_fields)
 
 ALL_METHODS = ("td3", "qs-library", "qs-flip", "qs-random", "rs-flip", "rs-random", "rs-library")
 DEFAULT_METHODS = ALL_METHODS[:-1]
@@ -77,7 +78,8 @@ def base_config(args: argparse.Namespace, method: str, kind: Optional[str]) -> R
                             **anchor_and_trust_fields(args)) if qs else None
     return RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                      population=args.seeds,
-                     td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.shape_at[0]),
+                     td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.shape_at[0],
+                                   **backbone_fields(args)),
                      eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes), shaping=shaping)
 
 
@@ -199,6 +201,7 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
     add_anchor_and_trust_flags(ap)
+    add_backbone_flags(ap)
     ap.add_argument("--rs-weight", type=float, default=1.0, help="reward-shaping bonus weight")
     ap.add_argument("--last", type=int, default=1, help="final return = mean of each seed's last N evaluations")
     ap.add_argument("--alpha", type=float, default=0.05)
