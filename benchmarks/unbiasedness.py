@@ -28,6 +28,7 @@ Usage (each method's run in its own resumable folder under --out; finished runs 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import tempfile
@@ -39,13 +40,14 @@ import numpy as np
 import torch
 from scipy import stats
 
-from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config
+from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config, load_config
 from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.heuristics.library import load_library_program
 from qshaping.heuristics.providers.corrupt import corrupt_program, parse_corruption
 from qshaping.heuristics.sandbox import run_heuristic
 from qshaping.methods import events_for, open_run, store_program, visited_states
 from qshaping.reward_shaping import RewardShapingSpec, create_reward_shaped_run, resume_reward_shaped_run
+from qshaping.reward_shaping.heuristic_reward import SHAPED_SUFFIX
 from qshaping.run import Trainer, read_metrics, run_complete
 from qshaping.tasks import Task, get_task
 from shaping_flags import (add_anchor_and_trust_flags, add_backbone_flags, anchor_and_trust_fields,
@@ -106,12 +108,16 @@ def reward_shaping_set(cfg: RunConfig, task: Task, code: str, n_states: int) -> 
 def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
     """Train (or resume, or reuse) one method's run; returns its folder."""
     run_dir = out / method
-    if run_complete(run_dir):
-        return run_dir
     family, _, kind = method.partition("-")
     kind = kind or None
     task = get_task(args.task)
     cfg = base_config(args, method, kind)
+    stored = cfg if family != "rs" else dataclasses.replace(cfg, task=cfg.task + SHAPED_SUFFIX)
+    if (run_dir / "config.json").exists() and load_config(run_dir / "config.json") != stored:
+        raise SystemExit(f"{run_dir} holds a run with another configuration (a copied or older run?); "
+                         f"use another --out")
+    if run_complete(run_dir):
+        return run_dir
     if family == "rs":
         if (run_dir / "config.json").exists():
             tr = resume_reward_shaped_run(run_dir, events_for)
@@ -261,6 +267,8 @@ def print_verdict(lines: list[str], claim: Optional[bool], alpha: float, seeds: 
 
 # arguments that may differ between the pooled comparisons (the seeds and where the runs are)
 POOL_FREE = ("seed", "seeds", "out", "methods", "pool")
+# arguments added after some summaries were written, with the value those runs had
+ADDED_LATER = {"n_step": TD3Config().n_step, "policy_delay": TD3Config().policy_delay}
 
 
 def pool(folders: list[Path], alpha: float) -> None:
@@ -268,10 +276,10 @@ def pool(folders: list[Path], alpha: float) -> None:
 
     Only the methods every folder has are pooled; the folders must agree on every other argument."""
     sums = [json.loads((f / "summary.json").read_text()) for f in folders]
-    base = {k: v for k, v in sums[0]["args"].items() if k not in POOL_FREE}
+    base = {k: v for k, v in {**ADDED_LATER, **sums[0]["args"]}.items() if k not in POOL_FREE}
     seeds: list[int] = []
     for f, s in zip(folders, sums):
-        other = {k: v for k, v in s["args"].items() if k not in POOL_FREE}
+        other = {k: v for k, v in {**ADDED_LATER, **s["args"]}.items() if k not in POOL_FREE}
         if other != base:
             diff = sorted(k for k in set(base) | set(other) if base.get(k) != other.get(k))
             raise SystemExit(f"{f} was run with other settings ({', '.join(diff)}); only seed groups can be pooled")

@@ -52,3 +52,29 @@ def test_pool_refuses_overlapping_seeds_and_other_settings(tmp_path):
     c = _comparison(tmp_path / "c", 4, {"td3": [1.0, 2.0]}, rs_weight=10.0)
     with pytest.raises(SystemExit, match="rs_weight"):
         ub.pool([a, c], alpha=0.05)
+
+
+def test_pool_reads_a_summary_older_than_the_backbone_flags_as_the_default_backbone(tmp_path):
+    ub = _unbiasedness()
+    old = _comparison(tmp_path / "old", 0, {"td3": [1.0, 2.0]})  # written before --n-step/--policy-delay existed
+    same = _comparison(tmp_path / "same", 2, {"td3": [1.5, 2.5]}, n_step=1, policy_delay=2)
+    ub.pool([old, same], alpha=0.05)
+    other = _comparison(tmp_path / "other", 4, {"td3": [1.0, 2.0]}, n_step=20, policy_delay=8)
+    with pytest.raises(SystemExit, match="n_step, policy_delay"):
+        ub.pool([old, other], alpha=0.05)
+
+
+def test_a_run_folder_with_another_configuration_is_refused_not_reused(tmp_path, monkeypatch):
+    from qshaping.config import RunConfig, TD3Config
+    from qshaping.run import Trainer
+
+    ub = _unbiasedness()
+    out = tmp_path / "cmp"
+    other = RunConfig(task="Pendulum-v1", steps=400, population=1, td3=TD3Config(hidden=(16, 16), n_step=3))
+    Trainer.create(other, out / "td3").close_writer()  # e.g. a TD3 run copied from another comparison
+    argv = ["unbiasedness.py", "--task", "Pendulum-v1", "--steps", "400", "--seeds", "1", "--hidden", "16", "16",
+            "--shape-at", "200", "--methods", "td3", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit, match="another configuration"):
+        ub.main()
+    assert (out / "td3" / "config.json").exists()
