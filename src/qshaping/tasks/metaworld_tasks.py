@@ -267,7 +267,7 @@ def _summary(spec: _Spec) -> str:
 # balanced, performance-gated Eq. 2 anchor after each hold (the released actor otherwise falls).
 SHAPING_DEFAULTS = {"at": (5_000, 7_500, 10_000, 12_500), "q_shaping": False, "anneal_q_balance": 2.5,
                     "anneal_gate": 0.8}
-# The MetaWorld backbone, for TD3 and Q-shaping alike (docs/shaping.md "Longer budgets, and n-step targets"):
+# The MetaWorld backbone, for TD3 and Q-shaping alike (docs/shaping.md "The MetaWorld backbone"):
 # 20-step TD targets carry reward back faster over the 500-step episodes, and a slower actor (policy delay 8) lets
 # the critic keep up. Both methods learn faster with it on door-close and window-close (docs/benchmarks.md).
 TD3_DEFAULTS = {"n_step": 20, "policy_delay": 8}
