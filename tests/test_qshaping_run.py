@@ -451,6 +451,23 @@ def test_trust_check_releases_the_members_whose_shaped_episodes_do_not_beat_the_
     assert Trainer.resume(tmp_path / "t", events_for).trusted().tolist() == [True, False]
 
 
+
+def test_when_every_member_fails_the_trust_check_the_actors_adam_starts_afresh(tmp_path):
+    """All members back on their pre-shaping actor: a fresh Adam (no moments, step 0), as TD3's first update."""
+    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=300, n_states=300,
+                       actor_hold=100, trust_episodes=1)
+    tr = create(qs_config(shaping=sc, selection=None, steps=400, population=2), tmp_path / "t")
+    crash_training(tr, 201)
+    tr.state["trust"]["pre"] = {"0": [-1300.0, -1100.0], "1": [-1300.0, -1100.0]}
+    tr.t = 202
+    tr._track_trust([(0, -1500.0, 1)])
+    assert tr.trusted().tolist() == [False, True] and tr.agent.actor_opt.state  # member 1 keeps its Adam state
+    tr._track_trust([(1, -1500.0, 1)])
+    assert tr.trusted().tolist() == [False, False] and not tr.agent.actor_opt.state
+    while not tr.agent.actor_opt.state:  # the first actor update (every policy_delay-th step) after the reset
+        tr.step()
+    assert [int(st["step"]) for st in tr.agent.actor_opt.state.values()] == [1] * len(list(tr.agent.actor.parameters()))
+
 def test_later_shaping_phases_leave_untrusted_members_alone(tmp_path):
     sc = ShapingConfig(at=(200, 230), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=300, n_states=300,
                        actor_hold=100, trust_episodes=1)

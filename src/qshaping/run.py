@@ -300,6 +300,13 @@ class Trainer:
                 tr["verdict"][m] = trusted
                 if not trusted and sh.trust_reset:
                     self._reset_actor(p)
+                    if not self.trusted().any():
+                        # No member keeps a shaped actor: a fresh Adam (step count 0) makes every member's
+                        # actor update from here on exactly TD3's from its first update. With one stacked Adam
+                        # the step count is shared, so a member reset while others keep theirs gets zeroed
+                        # moments under a step count of ~policy_steps: its first DPG updates are up to ~5x
+                        # Adam's usual size (docs/DEVIATIONS.md).
+                        self.agent.reset_actor_optimizer()
                 self.log_event("trust", {"member": int(m), "trusted": trusted, "shaped_mean": shaped_mean,
                                          "pre_mean": pre_mean, "bar": bar, "n_shaped": len(shaped), "n_pre": len(pre)})
 
