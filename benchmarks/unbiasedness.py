@@ -276,10 +276,14 @@ def pool(folders: list[Path], alpha: float) -> None:
 
     Only the methods every folder has are pooled; the folders must agree on every other argument."""
     sums = [json.loads((f / "summary.json").read_text()) for f in folders]
-    base = {k: v for k, v in {**ADDED_LATER, **sums[0]["args"]}.items() if k not in POOL_FREE}
+
+    def settings(summary: dict) -> dict:
+        return {k: v for k, v in {**ADDED_LATER, **summary["args"]}.items() if k not in POOL_FREE}
+
+    base = settings(sums[0])
     seeds: list[int] = []
     for f, s in zip(folders, sums):
-        other = {k: v for k, v in {**ADDED_LATER, **s["args"]}.items() if k not in POOL_FREE}
+        other = settings(s)
         if other != base:
             diff = sorted(k for k in set(base) | set(other) if base.get(k) != other.get(k))
             raise SystemExit(f"{f} was run with other settings ({', '.join(diff)}); only seed groups can be pooled")

@@ -2,25 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
 import pytest
-
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+from conftest import load_benchmark
 
 
 def _unbiasedness():
-    sys.path.insert(0, str(BENCH))  # its sibling module shaping_flags
-    try:
-        spec = importlib.util.spec_from_file_location("unbiasedness_under_test", BENCH / "unbiasedness.py")
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-        return mod
-    finally:
-        sys.path.remove(str(BENCH))
+    return load_benchmark("unbiasedness")
 
 
 def _comparison(path: Path, seed: int, finals: dict[str, list[float]], **args) -> Path:

@@ -2,24 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_benchmark
 
 from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.reward_shaping import RewardShapingSpec, write_reward_shaping
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
-
 
 def _rs_preference():
-    spec = importlib.util.spec_from_file_location("rs_preference_under_test", BENCH / "rs_preference.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("rs_preference")
 
 
 def _set(states, good_a, bad_a, q=50.0) -> HeuristicSet:

@@ -131,9 +131,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     backbone = dict(task.td3_defaults)  # the task's backbone (e.g. MetaWorld's), under the user's options
     if args.method == "ddpg":
         backbone.pop("policy_delay", None)  # DDPG updates its actor at every step by definition
-        td3 = TD3Config.ddpg(**{**backbone, **td3_over})
-    else:
-        td3 = TD3Config(**{**backbone, **td3_over})
+    td3 = (TD3Config.ddpg if args.method == "ddpg" else TD3Config)(**{**backbone, **td3_over})
     ev = EvalConfig(**{k: v for k, v in {"every": args.eval_every, "episodes": args.eval_episodes}.items()
                        if v is not None})
     qshaping = args.method == "qshaping"
