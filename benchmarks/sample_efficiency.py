@@ -8,12 +8,15 @@ evaluation of any method in the comparison (the paper uses the best baseline; on
 leaves a do-nothing optimum, e.g. MountainCarContinuous, that would make the threshold trivial).
 The evaluation at a shaping step is taken before shaping; the rows ``qshaping@after`` use the evaluation
 right after shaping at that step instead (shaping uses no env steps).
+The method ``td3-warmup`` is TD3 whose first --warmup-updates updates move the critics only
+(TD3Config.actor_warmup): a control for the critic-only start that Q-shaping's hold and a dropped program's
+reset give TD3 (docs/benchmarks.md "The critic-only start").
 
 Usage (each run in its own run folder under --out, resumable):
   python benchmarks/sample_efficiency.py --task Pendulum-v1 --steps 20000 --seeds 2 [--population 4]
       [--variant mixed|sequential] [--anneal-steps N] [--actor-hold N] [--q-target literal|advantage]
       [--no-q-shaping] [--anneal-q] [--shape-at S ...] [--critic-layer-norm] [--n-step N] [--policy-delay K]
-      [--methods td3 qshaping]
+      [--methods td3 qshaping td3-warmup] [--warmup-updates N]
       (release options: --anneal-q-balance, --anneal-gate, --hold-noise, --window-n-step,
        --window-policy-delay, --q-filter, --release-fresh-adam; see --help)
 An existing run folder is reused only if its config.json is the requested configuration; with --extend, a
@@ -46,7 +49,7 @@ from shaping_flags import (add_anchor_and_trust_flags, add_backbone_flags, ancho
 
 def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
     """Train (or resume, or reuse) one method's run; returns its folder."""
-    qs = method != "td3"
+    qs = method == "qshaping"
     P = args.population if qs else args.seeds
     shaping = None
     if qs:
@@ -60,9 +63,11 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                                 window_policy_delay=args.window_policy_delay,
                                 release_fresh_adam=args.release_fresh_adam, q_filter=args.q_filter)
     selection = SelectionConfig(at=args.select_at, keep=args.seeds) if qs and P > args.seeds else None
+    warmup = {"actor_warmup": args.warmup_updates} if method == "td3-warmup" else {}
     cfg = RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
                     population=P, td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.learning_starts,
-                                               critic_layer_norm=args.critic_layer_norm, **backbone_fields(args)),
+                                               critic_layer_norm=args.critic_layer_norm, **backbone_fields(args),
+                                               **warmup),
                     eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes),
                     shaping=shaping, selection=selection)
     run_dir = out / method
@@ -120,7 +125,10 @@ def main() -> None:
     add_backbone_flags(ap)
     ap.add_argument("--eval-every", type=int, default=2_500)
     ap.add_argument("--eval-episodes", type=int, default=10)
-    ap.add_argument("--methods", nargs="+", default=["td3", "qshaping"])
+    ap.add_argument("--methods", nargs="+", choices=["td3", "qshaping", "td3-warmup"], default=["td3", "qshaping"])
+    ap.add_argument("--warmup-updates", type=int, default=1_500,
+                    help="td3-warmup: updates that move the critics only (default 1500: the first phase's trust "
+                         "check with 3 MetaWorld episodes)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--extend", action="store_true",
                     help="continue run folders that differ from the request only by a smaller budget")
@@ -137,7 +145,8 @@ def main() -> None:
           f"window_n_step={args.window_n_step} "
           f"window_policy_delay={args.window_policy_delay} "
           f"release_fresh_adam={args.release_fresh_adam} q_filter={args.q_filter} "
-          f"critic_layer_norm={args.critic_layer_norm} n_step={args.n_step} policy_delay={args.policy_delay}",
+          f"critic_layer_norm={args.critic_layer_norm} n_step={args.n_step} policy_delay={args.policy_delay}"
+          + (f" warmup_updates={args.warmup_updates}" if "td3-warmup" in args.methods else ""),
           flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     curves = {m: run_curves(d) for m, d in dirs.items()}
@@ -145,7 +154,7 @@ def main() -> None:
     peak, floor, thr = comparison_threshold(means)
     # The same runs, with the evaluation at each shaping step taken right after shaping instead of before
     # (same env steps; the threshold stays the one above).
-    for m in [m for m in args.methods if m != "td3"]:
+    for m in [m for m in args.methods if m == "qshaping"]:
         curves[f"{m}@after"] = run_curves(dirs[m], after_shaping=True)
         means[f"{m}@after"] = mean_curve(curves[f"{m}@after"])
     print(f"peak {peak:.1f}, floor {floor:.1f}, 80% threshold {thr:.1f}")

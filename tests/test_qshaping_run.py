@@ -160,8 +160,8 @@ def test_metaworld_runs_share_the_tasks_td3_backbone_under_the_users_options(met
     ref = TD3Config.ddpg() if method == "ddpg" else TD3Config()
     assert td3.n_step == 20 and td3.policy_delay == (1 if method == "ddpg" else 8)
     assert dataclasses.replace(td3, n_step=ref.n_step, policy_delay=ref.policy_delay) == ref  # nothing else moves
-    mine = cli.config_from_args(p.parse_args(base + ["--n-step", "1", "--policy-delay", "2"])).td3
-    assert (mine.n_step, mine.policy_delay) == (1, 2)
+    mine = cli.config_from_args(p.parse_args(base + ["--n-step", "1", "--policy-delay", "2", "--actor-warmup", "7"])).td3
+    assert (mine.n_step, mine.policy_delay, mine.actor_warmup) == (1, 2, 7)
     gym = cli.config_from_args(p.parse_args(["train", "--task", "Pendulum-v1", "--method", method])).td3
     assert gym == ref
 
@@ -286,6 +286,28 @@ def test_policy_delay_override_moves_the_actor_every_kth_update():
         ag.update(batch, [torch.Generator().manual_seed(int(rng.integers(1 << 30)))], policy_delay=8)
         moved.append(not all(torch.equal(a, b) for a, b in zip(before, ag.actor.parameters())))
     assert [i + 1 for i, m in enumerate(moved) if m] == [8, 16]
+
+
+def test_actor_warmup_moves_the_critics_only_and_dpg_starts_with_a_fresh_adam():
+    """TD3Config.actor_warmup: the first N updates leave the actor (and its Adam) untouched while the critics
+    and their targets learn; after them the actor moves every policy_delay updates, its Adam at step 1."""
+    ag = PopulationTD3(TD3Config(hidden=(8,), learning_starts=0, actor_warmup=10), 3, 1,
+                       [torch.Generator().manual_seed(0)], np.full(3, -1.0), np.full(3, 1.0))
+    rng = np.random.default_rng(0)
+    batch = {"obs": torch.randn(1, 16, 3), "actions": torch.rand(1, 16, 1) * 2 - 1, "rewards": torch.randn(1, 16),
+             "next_obs": torch.randn(1, 16, 3), "terminated": torch.zeros(1, 16)}
+    actor_moved, critic_target_moved = [], []
+    for _ in range(16):
+        actor = [p.detach().clone() for p in ag.actor.parameters()]
+        target = [p.detach().clone() for p in ag.q1_target.parameters()]
+        ag.update(batch, [torch.Generator().manual_seed(int(rng.integers(1 << 30)))])
+        actor_moved.append(not all(torch.equal(a, b) for a, b in zip(actor, ag.actor.parameters())))
+        critic_target_moved.append(not all(torch.equal(a, b) for a, b in zip(target, ag.q1_target.parameters())))
+        if ag.n_updates == 12:
+            steps = {float(st["step"]) for st in ag.actor_opt.state.values()}
+            assert steps == {1.0}, steps
+    assert [i + 1 for i, m in enumerate(actor_moved) if m] == [12, 14, 16]
+    assert [i + 1 for i, m in enumerate(critic_target_moved) if m] == list(range(2, 17, 2))
 
 
 @pytest.mark.parametrize("fresh", [False, True])

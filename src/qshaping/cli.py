@@ -64,6 +64,8 @@ def add_run_options(p: argparse.ArgumentParser) -> None:
                    help="n-step TD targets (every method alike; default 1, MetaWorld 20)")
     p.add_argument("--policy-delay", type=int, default=None,
                    help="TD3's actor update every K critic updates (TD3 and Q-shaping alike; default 2, MetaWorld 8)")
+    p.add_argument("--actor-warmup", type=int, default=None, metavar="N",
+                   help="critic warm-up: the first N updates move the critics only (every method alike; default 0)")
     p.add_argument("--eval-every", type=int, default=None)
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--checkpoint-every", type=int, default=0)
@@ -126,7 +128,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     td3_over = {k: v for k, v in {"hidden": tuple(args.hidden) if args.hidden else None,
                                   "batch_size": args.batch_size, "learning_starts": args.learning_starts,
                                   "critic_layer_norm": args.critic_layer_norm, "n_step": args.n_step,
-                                  "policy_delay": args.policy_delay}.items()
+                                  "policy_delay": args.policy_delay, "actor_warmup": args.actor_warmup}.items()
                 if v is not None}
     backbone = dict(task.td3_defaults)  # the task's backbone (e.g. MetaWorld's), under the user's options
     if args.method == "ddpg":

@@ -44,6 +44,10 @@ class TD3Config:
     n_step: int = 1
     buffer_size: int = 1_000_000
     learning_starts: int = 5_000
+    # > 0: critic warm-up. The first actor_warmup updates move the critics (and all targets) only; the actor
+    # keeps its initial weights and its Adam has taken no step when DPG starts. Off (0) in the reference TD3;
+    # a control for Q-shaping's critic-only start (docs/benchmarks.md "The critic-only start").
+    actor_warmup: int = 0
     # Scale observations to [-1, 1] by the task's finite observation bounds (see docs/DEVIATIONS.md).
     scale_observations: bool = True
     fused_adam: bool = True
@@ -72,6 +76,7 @@ class TD3Config:
         _require(self.n_step >= 1, f"td3.n_step must be >= 1, got {self.n_step}")
         _require(self.buffer_size >= 1, f"td3.buffer_size must be >= 1, got {self.buffer_size}")
         _require(self.learning_starts >= 0, f"td3.learning_starts must be >= 0, got {self.learning_starts}")
+        _require(self.actor_warmup >= 0, f"td3.actor_warmup must be >= 0, got {self.actor_warmup}")
         _require(self.hidden_matmul in self.MATMUL_DTYPES,
                  f"td3.hidden_matmul must be one of {self.MATMUL_DTYPES}, got {self.hidden_matmul!r}")
 

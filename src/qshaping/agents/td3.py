@@ -167,7 +167,8 @@ class PopulationTD3(nn.Module):
         (used to keep shaping terms in the loss for a while after a shaping phase). ``train_actor=False``
         holds the actor still (the critics and all targets still move): the critics then evaluate the
         current policy by TD alone; a (P,) boolean array holds the members where it is False.
-        ``policy_delay`` overrides ``cfg.policy_delay`` for this step.
+        ``policy_delay`` overrides ``cfg.policy_delay`` for this step. The first ``cfg.actor_warmup`` updates
+        hold every actor (critic warm-up).
         """
         cfg = self.cfg
         critic_loss, q1 = self.critic_loss(batch, noise_generators)
@@ -179,7 +180,7 @@ class PopulationTD3(nn.Module):
         out = {"critic_loss": critic_loss.detach().numpy(), "q1_mean": q1.detach().mean(dim=1).numpy()}
         if self.n_updates % (policy_delay or cfg.policy_delay) == 0:
             held = np.flatnonzero(~np.broadcast_to(np.asarray(train_actor, bool), (self.n_members,)))
-            if len(held) < self.n_members:
+            if len(held) < self.n_members and self.n_updates > cfg.actor_warmup:
                 snap = self.snapshot_members(held, groups=("actor",)) if len(held) else None
                 actor_loss = self.actor_loss(batch["obs"])
                 total = actor_loss if actor_extra is None else actor_loss + actor_extra()
