@@ -19,6 +19,7 @@ def test_round_trip_through_json(tmp_path):
     ({"seed": -1}, "seed"), ({"td3": {"gamma": 1.5}}, "td3.gamma"), ({"td3": {"tau": 0}}, "td3.tau"),
     ({"td3": {"hidden": []}}, "td3.hidden"), ({"eval": {"every": 0}}, "eval.every"),
     ({"td3": {"policy_delay": 0}}, "td3.policy_delay"),
+    ({"td3": {"actor_warmup": -1}}, "td3.actor_warmup"),
     ({"method": "qshaping", "shaping": {"window_n_step": -1}}, "shaping.window_n_step"),
     ({"td3": {"n_step": 0}}, "td3.n_step"),
     ({"method": "qshaping", "shaping": {"anneal_gate": 1.5}}, "shaping.anneal_gate"),

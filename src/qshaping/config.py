@@ -44,9 +44,10 @@ class TD3Config:
     n_step: int = 1
     buffer_size: int = 1_000_000
     learning_starts: int = 5_000
-    # > 0: critic warm-up. The first actor_warmup updates move the critics (and all targets) only; the actor
-    # keeps its initial weights and its Adam has taken no step when DPG starts. Off (0) in the reference TD3;
-    # a control for Q-shaping's critic-only start (docs/benchmarks.md "The critic-only start").
+    # > 0: critic warm-up. The first actor_warmup TD updates move the critics (and all targets) only; without
+    # shaping the actor keeps its initial weights and its Adam has taken no step when DPG starts (Eq. 2's
+    # shaping steps are not TD updates and are not held). Off (0) in the reference TD3; a control for
+    # Q-shaping's critic-only start (docs/benchmarks.md "The critic-only start").
     actor_warmup: int = 0
     # Scale observations to [-1, 1] by the task's finite observation bounds (see docs/DEVIATIONS.md).
     scale_observations: bool = True
