@@ -13,18 +13,20 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from qshaping.run import latest_checkpoint
+
 
 def load_replay(run_dir: Path) -> dict[str, np.ndarray]:
     """The latest checkpoint's replay buffer of ``run_dir`` as arrays (P, N, ...), oldest transition first."""
-    ckdir = Path(run_dir) / "checkpoints"
-    name = json.loads((ckdir / "latest.json").read_text())["checkpoint"]
-    buf = torch.load(ckdir / name, map_location="cpu", weights_only=False)["buffer"]
+    ckpt = latest_checkpoint(run_dir)
+    if ckpt is None:
+        raise SystemExit(f"{run_dir}: no checkpoint")
+    buf = torch.load(ckpt, map_location="cpu", weights_only=False)["buffer"]
     if int(buf["size"]) == int(buf["capacity"]) and int(buf["pos"]) != 0:
         raise SystemExit(f"{run_dir}: the replay buffer has wrapped around; its rows are not in step order")
     n = int(buf["size"])

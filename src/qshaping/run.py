@@ -193,7 +193,7 @@ class Trainer:
                                f"(asked for {steps})")
             cfg = replace(cfg, steps=int(steps))
         trainer = cls(cfg, run_dir, events_for(cfg), task, eval_task)
-        ckpt = trainer._latest_checkpoint()
+        ckpt = latest_checkpoint(run_dir)
         if ckpt is not None:
             trainer._load_checkpoint(ckpt)
         if cfg.steps != old_steps:  # only after the checkpoint loaded: a failed load leaves the folder as it was
@@ -560,17 +560,6 @@ class Trainer:
         self._write_status("running" if self.t < self.cfg.steps else "complete")
         return path
 
-    def _latest_checkpoint(self) -> Optional[Path]:
-        ckdir = self.run_dir / "checkpoints"
-        try:
-            name = json.loads((ckdir / "latest.json").read_text())["checkpoint"]
-            if (ckdir / name).exists():
-                return ckdir / name
-        except (OSError, ValueError, KeyError):
-            pass
-        found = sorted(ckdir.glob("ckpt-*.pt"))  # tmp files are hidden (dot) names, never matched
-        return found[-1] if found else None
-
     def _load_checkpoint(self, path: Path) -> None:
         try:
             st = torch.load(path, weights_only=False)
@@ -610,6 +599,19 @@ class Trainer:
         os.replace(path.with_suffix(".csv.tmp"), path)
         log = self.state.get("event_log", [])
         atomic_write_text(self.run_dir / "events.jsonl", "".join(json.dumps(e, default=float) + "\n" for e in log))
+
+
+def latest_checkpoint(run_dir: Path) -> Optional[Path]:
+    """The newest checkpoint of ``run_dir`` (the one ``latest.json`` names, else the newest file), or None."""
+    ckdir = Path(run_dir) / "checkpoints"
+    try:
+        name = json.loads((ckdir / "latest.json").read_text())["checkpoint"]
+        if (ckdir / name).exists():
+            return ckdir / name
+    except (OSError, ValueError, KeyError):
+        pass
+    found = sorted(ckdir.glob("ckpt-*.pt"))  # tmp files are hidden (dot) names, never matched
+    return found[-1] if found else None
 
 
 def run_complete(run_dir: Path) -> bool:
