@@ -28,7 +28,7 @@ import torch
 torch.set_num_threads(1)
 
 from qshaping import cli  # noqa: E402
-from qshaping.methods import events_for, event_log, open_run, prepare  # noqa: E402
+from qshaping.methods import event_log, hooks_for, open_run  # noqa: E402
 from qshaping.run import Trainer, read_metrics  # noqa: E402
 
 TINY = ["--hidden", "16", "16", "--batch-size", "32", "--eval-episodes", "2", "--no-progress"]
@@ -63,7 +63,7 @@ class _Crash(Exception):
 def _train(args: list[str], run_dir: Path, crash_at: int | None = None) -> None:
     cfg = cli.config_from_args(cli.build_parser().parse_args(["train", *TINY, *args]))
     tr = open_run(cfg, run_dir)
-    prepare(tr)
+    tr.prepare()
     if crash_at is None:
         tr.train()
         return
@@ -81,7 +81,7 @@ def _train(args: list[str], run_dir: Path, crash_at: int | None = None) -> None:
         pass
     finally:
         Trainer.step = real_step
-    Trainer.resume(run_dir, events_for).train()
+    Trainer.resume(run_dir, hooks_for).train()
 
 
 def _result(run_dir: Path) -> dict:

@@ -24,39 +24,41 @@ def _require(cond: bool, msg: str) -> None:
         raise ConfigError(msg)
 
 
+def opt(default: Any = dataclasses.MISSING, help: str = "", flag: Optional[str] = None, *,
+        factory: Any = dataclasses.MISSING) -> Any:
+    """A config field with its help text (and its command-line name where it is not ``--field-name``).
+
+    ``qshaping.options`` generates every command-line flag from these, so an option is declared once."""
+    meta = {"help": help, **({"flag": flag} if flag else {})}
+    if factory is not dataclasses.MISSING:
+        return field(default_factory=factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
 @dataclass(frozen=True)
 class TD3Config:
     """Hyperparameters of the (population) TD3 learner. DDPG is TD3 with its three changes switched off."""
 
-    hidden: tuple[int, ...] = (256, 256)
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    batch_size: int = 256
-    gamma: float = 0.99
-    tau: float = 0.005
-    exploration_noise: float = 0.1
+    hidden: tuple[int, ...] = opt((256, 256), "hidden layer sizes of the actor and the critics")
+    actor_lr: float = opt(3e-4, "actor learning rate (Adam)")
+    critic_lr: float = opt(3e-4, "critic learning rate (Adam)")
+    batch_size: int = opt(256, "replay minibatch size of a TD update")
+    gamma: float = opt(0.99, "discount")
+    tau: float = opt(0.005, "target network averaging rate")
+    exploration_noise: float = opt(0.1, "std of the Gaussian exploration noise, in [-1, 1] action units")
     # TD3's three changes (Fujimoto et al. 2018); DDPG switches all three off.
-    twin_critics: bool = True
-    target_policy_noise: float = 0.2
-    target_noise_clip: float = 0.5
-    policy_delay: int = 2
-    # n-step TD targets (1: TD3's one-step; > 1 is not in CleanRL's TD3, see docs/DEVIATIONS.md)
-    n_step: int = 1
-    buffer_size: int = 1_000_000
-    learning_starts: int = 5_000
-    # > 0: critic warm-up. The first actor_warmup TD updates move the critics (and all targets) only; without
-    # shaping the actor keeps its initial weights and its Adam has taken no step when DPG starts (Eq. 2's
-    # shaping steps are not TD updates and are not held). Off (0) in the reference TD3; a control for
-    # Q-shaping's critic-only start (docs/benchmarks.md "The critic-only start").
-    actor_warmup: int = 0
-    # Scale observations to [-1, 1] by the task's finite observation bounds (see docs/DEVIATIONS.md).
-    scale_observations: bool = True
-    fused_adam: bool = True
-    # dtype of the hidden-to-hidden matmuls: "float32" (reference) or "bfloat16" (faster on CPUs with AMX /
-    # AVX512-BF16; input and output layers, weights, gradients and Adam stay fp32). See docs/DEVIATIONS.md.
-    hidden_matmul: str = "float32"
-    # LayerNorm after each hidden layer of the critics (off: CleanRL's TD3). See docs/DEVIATIONS.md.
-    critic_layer_norm: bool = False
+    twin_critics: bool = opt(True, "clipped double Q (TD3)")
+    target_policy_noise: float = opt(0.2, "target policy smoothing noise std (TD3)")
+    target_noise_clip: float = opt(0.5, "clip of the target policy smoothing noise (TD3)")
+    policy_delay: int = opt(2, "the actor and the targets move every K critic updates (TD3)")
+    n_step: int = opt(1, "n-step TD targets (1: TD3's one-step; see docs/DEVIATIONS.md)")
+    buffer_size: int = opt(1_000_000, "replay capacity per member (capped at the budget)")
+    learning_starts: int = opt(5_000, "uniform random actions and no updates before this step (explore E1)")
+    scale_observations: bool = opt(True, "scale observations to [-1, 1] by the task's finite bounds")
+    fused_adam: bool = opt(True, "fused Adam kernels")
+    hidden_matmul: str = opt("float32", "dtype of the hidden-to-hidden training matmuls: float32 or bfloat16 "
+                                        "(faster on CPUs with AMX / AVX512-BF16; see docs/DEVIATIONS.md)")
+    critic_layer_norm: bool = opt(False, "LayerNorm after each hidden layer of the critics")
 
     MATMUL_DTYPES = ("float32", "bfloat16")
 
@@ -77,7 +79,6 @@ class TD3Config:
         _require(self.n_step >= 1, f"td3.n_step must be >= 1, got {self.n_step}")
         _require(self.buffer_size >= 1, f"td3.buffer_size must be >= 1, got {self.buffer_size}")
         _require(self.learning_starts >= 0, f"td3.learning_starts must be >= 0, got {self.learning_starts}")
-        _require(self.actor_warmup >= 0, f"td3.actor_warmup must be >= 0, got {self.actor_warmup}")
         _require(self.hidden_matmul in self.MATMUL_DTYPES,
                  f"td3.hidden_matmul must be one of {self.MATMUL_DTYPES}, got {self.hidden_matmul!r}")
 
@@ -93,9 +94,9 @@ class TD3Config:
 class EvalConfig:
     """When and how each member is evaluated (deterministic policy, separate envs, fixed seeds)."""
 
-    every: int = 5_000
-    episodes: int = 10
-    seed: int = 10_000  # eval episode k of every evaluation is reset with seed + k
+    every: int = opt(5_000, "evaluate every N per-agent steps", "eval-every")
+    episodes: int = opt(10, "episodes per evaluation", "eval-episodes")
+    seed: int = opt(10_000, "evaluation episode k of every evaluation is reset with this seed + k", "eval-seed")
 
     def __post_init__(self) -> None:
         _require(self.every >= 1, f"eval.every must be >= 1, got {self.every}")
@@ -104,94 +105,54 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class ShapingConfig:
-    """Q-shaping's phases (paper Algorithm 1, Eq. 1 and Eq. 2); see docs/shaping.md for the choices."""
+    """Q-shaping (paper Algorithm 1, Eq. 1 and Eq. 2). ``ShapingConfig()`` is what ``qshaping train`` runs on a
+    classic task; ``qshaping.recipes`` holds the one other recipe (MetaWorld). See docs/algorithm.md."""
 
-    heuristic: str = "library"  # provider spec (see `qshaping.heuristics.providers`)
-    at: tuple[int, ...] = (5_000,)  # per-agent steps at which shaping is applied (a schedule)
-    q_shaping: bool = True
-    policy_shaping: bool = True
-    q_steps: int = 1_000  # gradient steps of Eq. 1
-    q_mode: str = "mixed"  # "mixed": TD loss + q_weight * Eq. 1 each step; "sequential": Eq. 1 alone
-    q_weight: float = 1.0
-    q_target: str = "literal"  # "literal": the heuristic's Q; "advantage": critic's V(s) + heuristic Q
-    policy_steps: int = 1_000  # gradient steps of Eq. 2
-    lambda1: float = 1.0
-    lambda2: float = 0.5
-    bad_margin: float = 0.5  # Eq. 2's push-away term is clipped at this distance (in [-1, 1] action units)
-    batch_size: int = 256  # heuristic triples per gradient step
-    sync_targets: bool = True  # copy shaped networks into the target networks after shaping
-    anneal_steps: int = 10_000  # keep Eq. 2 (and Eq. 1 if anneal_q) in the TD losses, weight 1 -> 0 over this
-    # > 0: the annealed Eq. 2 is scaled by mean|Q(s, mu(s))| / anneal_q_balance (TD3+BC's alpha; 2.5 there),
-    # so it keeps its weight against the DPG loss on tasks with large Q values; 0: unscaled
-    anneal_q_balance: float = 0.0
-    # True: the annealed actor term is the Q-filtered pull (docs/shaping.md): toward good actions only where
-    # the critic rates them above mu(s), no push-away, scaled with alpha = anneal_q_balance (must be > 0)
-    q_filter: bool = False
-    # > 0: performance-gated annealing. After the hold, each member's annealing clock advances while its
-    # recent training return (mean of its last 3 episodes) is at least this fraction of its return during
-    # the hold (ref - (1 - gate) |ref|), and runs back (the anchor grows again, up to its weight at the
-    # release) while it is below. 0: the anneal follows the step count alone. See docs/shaping.md.
-    anneal_gate: float = 0.0
-    # how many steps the gate's clock runs back per env step while the return is below (1: as fast as it runs on)
-    anneal_gate_restore: float = 1.0
-    # > 0: the trust check. Once a member has finished this many training episodes under its shaped, held
-    # actor, their mean return is compared with its episodes before the first shaping phase (uniform random
-    # actions with the default learning_starts). Unless it beats them by trust_margin standard deviations of
-    # those returns, the member stops being shaped: its actor is released, its annealed terms drop to zero and
-    # later shaping phases leave it alone, so plain TD3 takes over. 0: every member stays shaped.
-    trust_episodes: int = 0
-    trust_margin: float = 1.0
-    # a member that fails the check gets its actor, actor target and actor Adam moments from before the
-    # first shaping phase back, so TD3 does not have to unlearn the program's actions first
-    trust_reset: bool = True
-    anneal_q: bool = False  # annealing keeps Eq. 1 in the critic's loss too (default: Eq. 2 in the actor's only)
-    actor_hold: int = 5_000  # after a shaping phase, this many TD3 updates move the critics only (actor held)
-    hold_noise: float = 0.0  # > 0: exploration noise during the hold (default: td3.exploration_noise)
-    # The post-shaping window: the first max(actor_hold, anneal_steps) updates after each shaping phase.
-    # window_n_step > 0: the critics' TD targets in the window are n-step returns (the shaped policy's own
-    # data, so its value propagates n times faster than with one-step backups); 0: td3.n_step throughout.
-    window_n_step: int = 0
-    # window_policy_delay > 0: TD3's policy delay (the actor and the targets move every k-th update) in the
-    # window once the hold is over, so the critics track the released actor; 0: td3.policy_delay throughout.
-    window_policy_delay: int = 0
-    # When the hold ends, start the actor's Adam afresh (its moments were estimated on Eq. 2's small
-    # gradients); tested on window-close, where it did not help (docs/shaping.md).
-    release_fresh_adam: bool = False
-    n_states: int = 2_000  # visited states handed to the heuristic program (pooled over members)
-    retries: int = 2  # provider retries with error feedback
-    samples: int = 1  # programs requested from the provider; the first that passes the contract is used
-
-    Q_MODES = ("mixed", "sequential")
-    Q_TARGETS = ("literal", "advantage")
+    heuristic: str = opt("library", "heuristic provider: library | file:PATH | openai[:MODEL] | local | replay:DIR "
+                                    "| corrupt:KIND:SPEC")
+    at: tuple[int, ...] = opt((5_000,), "per-agent steps at which every member is shaped", "shape-at")
+    q_shaping: bool = opt(True, "Q-network shaping (Eq. 1); --no-q-shaping is the ablation")
+    policy_shaping: bool = opt(True, "policy-network shaping (Eq. 2); --no-policy-shaping is the ablation")
+    q_steps: int = opt(1_000, "gradient steps of Eq. 1 (each mixed with a TD step on the replay data)")
+    policy_steps: int = opt(1_000, "gradient steps of Eq. 2")
+    lambda1: float = opt(1.0, "Eq. 2's pull toward good actions")
+    lambda2: float = opt(0.5, "Eq. 2's push away from bad actions")
+    bad_margin: float = opt(0.5, "Eq. 2's push-away is clipped at this distance (in [-1, 1] action units)")
+    batch_size: int = opt(256, "heuristic triples per shaping gradient step", "shaping-batch-size")
+    actor_hold: int = opt(5_000, "after each shaping phase, this many TD updates move the critics only")
+    anneal_steps: int = opt(10_000, "after shaping, Eq. 2 stays in the actor loss with weight 1 -> 0 over this")
+    anneal_q_balance: float = opt(0.0, "> 0: the annealed Eq. 2 is scaled by mean|Q(s, mu(s))| / ALPHA "
+                                       "(TD3+BC's balance, 2.5 there); 0: unscaled")
+    anneal_gate: float = opt(0.0, "> 0: the annealing clock runs back while a member's recent training return "
+                                  "is below this fraction of its return during the hold; 0: by step count")
+    trust_episodes: int = opt(3, "trust check: after N training episodes under the shaped, held actor, a member "
+                                 "that does not beat its random-action episodes by --trust-margin std is no "
+                                 "longer shaped and gets its pre-shaping actor back; 0: off")
+    trust_margin: float = opt(1.0, "the trust check's margin, in std of the returns before shaping")
+    n_states: int = opt(2_000, "visited states handed to the heuristic program (pooled over members)")
+    retries: int = opt(2, "provider retries with error feedback")
+    samples: int = opt(1, "programs requested from the provider; the first that passes the contract is used")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "at", tuple(int(a) for a in self.at))
-        _require(all(a >= 1 for a in self.at), f"shaping.at must be positive steps, got {self.at}")
-        _require(self.q_mode in self.Q_MODES, f"shaping.q_mode must be one of {self.Q_MODES}, got {self.q_mode!r}")
-        _require(self.q_target in self.Q_TARGETS,
-                 f"shaping.q_target must be one of {self.Q_TARGETS}, got {self.q_target!r}")
-        for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries", "window_n_step",
-                     "window_policy_delay", "trust_episodes"):
+        _require(len(self.at) >= 1 and all(a >= 1 for a in self.at),
+                 f"shaping.at must be positive steps, got {self.at}")
+        for name in ("q_steps", "policy_steps", "anneal_steps", "actor_hold", "retries", "trust_episodes"):
             _require(getattr(self, name) >= 0, f"shaping.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("batch_size", "n_states", "samples"):
             _require(getattr(self, name) >= 1, f"shaping.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("q_weight", "lambda1", "lambda2", "bad_margin", "anneal_q_balance", "hold_noise",
-                     "trust_margin"):
+        for name in ("lambda1", "lambda2", "bad_margin", "anneal_q_balance", "trust_margin"):
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
-        _require(math.isfinite(self.anneal_gate_restore) and self.anneal_gate_restore > 0,
-                 f"shaping.anneal_gate_restore must be > 0, got {self.anneal_gate_restore!r}")
         _require(0.0 <= self.anneal_gate <= 1.0, f"shaping.anneal_gate must be in [0, 1], got {self.anneal_gate!r}")
-        _require(not self.q_filter or self.anneal_q_balance > 0,
-                 "shaping.q_filter needs shaping.anneal_q_balance > 0 (its alpha, e.g. 2.5)")
 
 
 @dataclass(frozen=True)
 class SelectionConfig:
     """High-performance agent selection: at per-agent step ``at``, keep the best ``keep`` members."""
 
-    at: int = 15_000
-    keep: int = 10
+    at: int = opt(15_000, "per-agent step of the selection", "select-at")
+    keep: int = opt(10, "members kept by the selection (default: half the population)", "keep")
 
     def __post_init__(self) -> None:
         _require(self.at >= 1, f"selection.at must be >= 1, got {self.at}")
@@ -199,23 +160,47 @@ class SelectionConfig:
 
 
 @dataclass(frozen=True)
+class ExperimentalConfig:
+    """Research variants outside the main path (``qshaping.experimental``); set with ``--set experimental.K=V``.
+
+    A variant stays here until a measurement earns it a default; one that did not help is deleted (the research
+    log in notebook/ keeps its table and the commit that ran it)."""
+
+    actor_warmup: int = opt(0, "critic warm-up: the first N TD updates move the critics (and all targets) only; a "
+                               "control for Q-shaping's critic-only start (docs/results.md)")
+
+    def __post_init__(self) -> None:
+        _require(self.actor_warmup >= 0, f"experimental.actor_warmup must be >= 0, got {self.actor_warmup}")
+
+
+# config.json's layout version. Version 1 (no "config_version" key) is every folder written before the
+# main-path refactoring; GUARD_COMMIT is the last commit that resumes it.
+CONFIG_VERSION = 2
+LAST_COMMIT_FOR_VERSION = {1: "5afc4c1bf128"}
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """One run: a task, a method, a population, a budget of per-agent env steps, and one master seed."""
 
-    task: str = "Pendulum-v1"
-    method: str = "td3"
-    steps: int = 20_000  # per-agent env steps
-    seed: int = 0
-    population: int = 1
-    td3: TD3Config = field(default_factory=TD3Config)
-    eval: EvalConfig = field(default_factory=EvalConfig)
-    checkpoint_every: int = 0  # 0: at every evaluation
-    shaping: Optional[ShapingConfig] = None  # required by method "qshaping"
-    selection: Optional[SelectionConfig] = None  # any method: best `keep` of `population` at step `at`
+    task: str = opt("Pendulum-v1", "task id (`qshaping tasks`), or gym:ID for any Gymnasium Box task")
+    method: str = opt("td3", "td3 | ddpg | qshaping")
+    steps: int = opt(20_000, "per-agent env steps (default: the task's budget)")
+    seed: int = opt(0, "master seed; member p draws every stream from seed + p")
+    population: int = opt(1, "members (default: 20 for qshaping, else 1)")
+    td3: TD3Config = opt(help="the TD3 backbone", factory=TD3Config)
+    eval: EvalConfig = opt(help="the evaluation protocol", factory=EvalConfig)
+    checkpoint_every: int = opt(0, "checkpoint every N steps (0: at every evaluation)")
+    shaping: Optional[ShapingConfig] = opt(None, "Q-shaping's phases (method qshaping only)")
+    selection: Optional[SelectionConfig] = opt(None, "keep the best `keep` of the population at step `at`")
+    experimental: ExperimentalConfig = opt(help="research variants", factory=ExperimentalConfig)
+    config_version: int = CONFIG_VERSION
 
     METHODS = ("td3", "ddpg", "qshaping")
 
     def __post_init__(self) -> None:
+        _require(self.config_version == CONFIG_VERSION,
+                 f"config_version {self.config_version!r} is not this qshaping's ({CONFIG_VERSION})")
         _require(isinstance(self.task, str) and self.task != "", "task must be a non-empty string")
         _require(self.method in self.METHODS, f"method must be one of {self.METHODS}, got {self.method!r}")
         _require(self.steps >= 1, f"steps must be >= 1, got {self.steps}")
@@ -233,7 +218,8 @@ class RunConfig:
         return self.checkpoint_every or self.eval.every
 
 
-_NESTED = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig, "selection": SelectionConfig}
+_NESTED = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig, "selection": SelectionConfig,
+           "experimental": ExperimentalConfig}
 
 
 def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:
@@ -276,4 +262,10 @@ def load_config(path: Path) -> RunConfig:
         data = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise ConfigError(f"cannot read config {path}: {e}") from e
+    version = data.get("config_version", 1) if isinstance(data, dict) else None
+    if version != CONFIG_VERSION:
+        last = LAST_COMMIT_FOR_VERSION.get(version)
+        raise ConfigError(f"{path} has config version {version}; this qshaping reads version {CONFIG_VERSION}"
+                          + (f". Commit {last} is the last that resumes it: check it out to continue that run"
+                             if last else ""))
     return run_config_from_dict(data)

@@ -12,8 +12,11 @@ The run folder holds everything needed to read or continue the run:
 <run>/status.json        running / complete
 ```
 
-:class:`Trainer` drives the loop. Methods (Q-shaping, selection) plug in as :class:`Event` s at given
-per-agent steps; a resumed run skips the events its checkpoint has already seen. Everything random comes from
+:class:`Trainer` is the plain TD3 loop of a population: act, step every member's env, store, one TD3 update,
+evaluate, checkpoint. A method is the loop plus its :class:`Hook` s (``qshaping.methods.hooks_for``): phases
+that run once at a given per-agent step (:class:`Event`), what the next TD update may do (hold actors, add an
+actor loss), what happens when episodes end, and the state they keep, saved with every checkpoint. The loop
+itself knows no method: Q-shaping's hook is ``qshaping.algorithm.QShaping``. Everything random comes from
 named streams of one :class:`~qshaping.seeding.SeedTree`, per member, so a population of ``P`` equals ``P``
 single runs with member indices ``0..P-1``, and a resumed run equals an uninterrupted one.
 """
@@ -21,6 +24,7 @@ single runs with member indices ``0..P-1``, and a resumed run equals an uninterr
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import platform
@@ -41,10 +45,11 @@ from qshaping.agents.evaluate import EvalResult, evaluate_members
 from qshaping.agents.rollout import MemberEnvs
 from qshaping.agents.td3 import ActionScaler, PopulationTD3
 from qshaping.config import RunConfig, load_config, save_config
+from qshaping.fileio import atomic_write_bytes, atomic_write_text
 from qshaping.seeding import SeedTree
 from qshaping.tasks import Task, get_task
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: hook states (was: one JSON dict that Q-shaping's phases shared)
 METRIC_FIELDS = ("step", "total_env_steps", "member", "return_mean", "return_std", "success_rate",
                  "length_mean", "train_episodes", "train_return_mean", "critic_loss", "actor_loss")
 
@@ -60,6 +65,44 @@ class Event:
     step: int
     name: str  # unique within a run; recorded in checkpoints so resume skips it
     fn: Callable[["Trainer"], dict[str, Any]]  # returns a JSON-able log entry
+
+
+@dataclass(frozen=True)
+class UpdateControl:
+    """What a hook asks of the next TD update: ``train_actor`` (a bool, or (P,) booleans: False holds that
+    member's actor while its critics and all targets still move) and an extra per-member actor loss (P,)."""
+
+    train_actor: "bool | np.ndarray" = True
+    actor_extra: Optional[Callable[[], torch.Tensor]] = None
+
+
+class Hook:
+    """What a method adds to the plain TD3 loop; the defaults add nothing (plain TD3 is the loop with no hooks).
+
+    ``name`` keys the hook's state in checkpoints. Hooks are called in the order :func:`hooks_for` lists them."""
+
+    name = "hook"
+
+    def events(self) -> Sequence[Event]:
+        """Phases that run once, when the per-agent step counter reaches their step (before acting at it)."""
+        return ()
+
+    def prepare(self, trainer: "Trainer") -> None:
+        """Work needed before training starts (e.g. obtaining a program), so a failure costs no training."""
+
+    def update_control(self, trainer: "Trainer") -> UpdateControl:
+        """What the next TD update may do (called once per update, before it)."""
+        return UpdateControl()
+
+    def after_step(self, trainer: "Trainer", finished: Sequence[tuple[int, float, int]]) -> None:
+        """Called after every env step and its update, with the episodes that ended: (position, return, length)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """The hook's state, for checkpoints (plain data)."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`."""
 
 
 @dataclass
@@ -94,24 +137,10 @@ def provenance(cfg: RunConfig, argv: Optional[Sequence[str]] = None) -> dict[str
             "argv": list(argv if argv is not None else sys.argv), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 
-def _atomic_write_bytes(path: Path, write: Callable[[Any], None]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        write(fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that readers see the old or the new file, never half of one."""
-    _atomic_write_bytes(Path(path), lambda fh: fh.write(text.encode()))
-
-
 class Trainer:
     """A population run: build it with :meth:`create` (new folder) or :meth:`resume` (existing folder)."""
 
-    def __init__(self, cfg: RunConfig, run_dir: Path, events: Sequence[Event] = (), task: Optional[Task] = None,
+    def __init__(self, cfg: RunConfig, run_dir: Path, hooks: Sequence[Hook] = (), task: Optional[Task] = None,
                  eval_task: Optional[Task] = None):
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.task = task or get_task(cfg.task)
@@ -121,15 +150,18 @@ class Trainer:
         # single runs with seeds s .. s+P-1 (space population seeds by P to keep members disjoint).
         self.member_seeds = member_seeds = [SeedTree(cfg.seed + p) for p in range(P)]
         self.member_ids: list[int] = list(range(P))  # original index of each live member
-        self.events = sorted(events, key=lambda e: e.step)
+        self.hooks = list(hooks)
+        if len({h.name for h in self.hooks}) != len(self.hooks):
+            raise RunError("hook names must be unique within a run")
+        self.events = sorted((e for h in self.hooks for e in h.events()), key=lambda e: e.step)
         if len({e.name for e in self.events}) != len(self.events):
             raise RunError("event names must be unique within a run")
         self.done_events: list[str] = []
+        self.event_log: list[dict[str, Any]] = []  # what events.jsonl holds (rewritten from it on resume)
         self.t = 0  # per-agent env steps
         self.total_env_steps = 0  # env steps of all members, dropped ones included
         self.eval_env_steps = 0
         self.metrics_rows = 0
-        self.state: dict[str, Any] = {}  # JSON-able state that events keep between phases
 
         envs = [self.task.make() for _ in range(P)]
         space = envs[0].action_space
@@ -146,20 +178,19 @@ class Trainer:
         self.envs = MemberEnvs(envs, [m.numpy("env") for m in member_seeds], self.scaler)
         self._eval_envs: Optional[list] = None
         self.last_eval: Optional[tuple[int, EvalResult]] = None  # (step, result) of the latest evaluation
-        self._annealer: Optional[tuple[tuple, Any]] = None
         self._stats = _IntervalStats()
         self._writer = None
 
     # -- construction ---------------------------------------------------------------------------------
     @classmethod
-    def create(cls, cfg: RunConfig, run_dir: Path, events: Sequence[Event] = (), task: Optional[Task] = None,
+    def create(cls, cfg: RunConfig, run_dir: Path, hooks: Sequence[Hook] = (), task: Optional[Task] = None,
                argv: Optional[Sequence[str]] = None, eval_task: Optional[Task] = None) -> "Trainer":
         """Start a new run in ``run_dir`` (which must not hold a run already)."""
         run_dir = Path(run_dir)
         if (run_dir / "config.json").exists():
             raise RunError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it, "
                            f"or choose another --out")
-        trainer = cls(cfg, run_dir, events, task, eval_task)
+        trainer = cls(cfg, run_dir, hooks, task, eval_task)
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         save_config(cfg, run_dir / "config.json")
         atomic_write_text(run_dir / "provenance.json", json.dumps(provenance(cfg, argv), indent=2) + "\n")
@@ -169,11 +200,12 @@ class Trainer:
         return trainer
 
     @classmethod
-    def resume(cls, run_dir: Path, events_for: Callable[[RunConfig], Sequence[Event]] = lambda cfg: (),
+    def resume(cls, run_dir: Path, hooks_for: Callable[[RunConfig], Sequence[Hook]] = lambda cfg: (),
                task: Optional[Task] = None, eval_task: Optional[Task] = None,
                steps: Optional[int] = None) -> "Trainer":
         """Continue the run in ``run_dir`` from its latest complete checkpoint (or from scratch if none).
 
+        ``hooks_for`` rebuilds the run's hooks from its config.json (``qshaping.methods.hooks_for``).
         ``steps`` larger than the run's budget extends the run (finished or not) to that budget, in place:
         config.json gets the new ``steps`` and provenance.json an ``extended`` entry. Nothing in a run depends
         on its budget except the replay capacity ``min(buffer_size, steps)``, and a buffer no larger than the
@@ -192,7 +224,7 @@ class Trainer:
                 raise RunError(f"{run_dir} has a budget of {cfg.steps} steps; a run can be extended, not cut "
                                f"(asked for {steps})")
             cfg = replace(cfg, steps=int(steps))
-        trainer = cls(cfg, run_dir, events_for(cfg), task, eval_task)
+        trainer = cls(cfg, run_dir, hooks_for(cfg), task, eval_task)
         ckpt = latest_checkpoint(run_dir)
         if ckpt is not None:
             trainer._load_checkpoint(ckpt)
@@ -208,6 +240,11 @@ class Trainer:
         return trainer
 
     # -- the loop --------------------------------------------------------------------------------------
+    def prepare(self) -> None:
+        """Let every hook do its work before training starts (Q-shaping: obtain and store the program)."""
+        for hook in self.hooks:
+            hook.prepare(self)
+
     def train(self, progress: bool = False, until: Optional[int] = None) -> None:
         """Run until ``cfg.steps`` per-agent steps, evaluating and checkpointing on the way.
 
@@ -254,11 +291,7 @@ class Trainer:
         if self.t < td3.learning_starts:
             return np.stack([g.uniform(-1.0, 1.0, self.task.act_dim) for g in self.rng_explore]).astype(np.float32)
         a = self.agent.act(self.envs.obs)
-        sigma = [td3.exploration_noise] * len(self.member_ids)
-        if self.cfg.shaping is not None and self.cfg.shaping.hold_noise > 0:
-            # wider action coverage while the critics evaluate the policy
-            sigma = [self.cfg.shaping.hold_noise if h else s for s, h in zip(sigma, self.held_members())]
-        noise = np.stack([g.normal(0.0, s, self.task.act_dim) for g, s in zip(self.rng_noise, sigma)])
+        noise = np.stack([g.normal(0.0, td3.exploration_noise, self.task.act_dim) for g in self.rng_noise])
         return np.clip(a + noise, -1.0, 1.0).astype(np.float32)
 
     def step(self) -> None:
@@ -272,171 +305,30 @@ class Trainer:
             self.td_update()
         finished = self.envs.drain_finished()
         self._stats.episodes.extend(finished)
-        if self.cfg.shaping is not None and self.cfg.shaping.anneal_gate > 0:
-            self._advance_gate(finished)
-        if self.cfg.shaping is not None and self.cfg.shaping.trust_episodes > 0:
-            self._track_trust(finished)
+        for hook in self.hooks:
+            hook.after_step(self, finished)
 
-    # -- the trust check (ShapingConfig.trust_episodes) -------------------------------------------------
-    def _track_trust(self, finished: Sequence[tuple[int, float, int]]) -> None:
-        """Record episode returns before the first shaping phase and under the held shaped actor; give a
-        member its verdict once it has ``trust_episodes`` of the latter (logged as a ``trust`` event)."""
-        sh = self.cfg.shaping
-        tr = self.state.setdefault("trust", {"pre": {}, "shaped": {}, "verdict": {}})
-        first, held = min(sh.at), self.actor_held()
-        for p, ret, length in finished:
-            m = str(self.member_ids[p])
-            if self.t <= first:
-                tr["pre"].setdefault(m, []).append(float(ret))
-            elif held and self.t - length >= first and m not in tr["verdict"]:  # wholly under shaping
-                shaped = tr["shaped"].setdefault(m, [])
-                shaped.append(float(ret))
-                if len(shaped) < sh.trust_episodes:
-                    continue
-                pre = tr["pre"].get(m, [])
-                pre_mean, shaped_mean = (float(np.mean(pre)) if pre else None), float(np.mean(shaped))
-                bar = pre_mean + sh.trust_margin * float(np.std(pre)) if pre else None
-                trusted = bar is None or shaped_mean > bar  # no episodes before: nothing to beat
-                tr["verdict"][m] = trusted
-                if not trusted and sh.trust_reset:
-                    self._reset_actor(p)
-                    if not self.trusted().any():
-                        # No member keeps a shaped actor: a fresh Adam (step count 0) makes every member's
-                        # actor update from here on exactly TD3's from its first update. With one stacked Adam
-                        # the step count is shared, so a member reset while others keep theirs gets zeroed
-                        # moments under a step count of ~policy_steps: its first DPG updates are up to ~5x
-                        # Adam's usual size (docs/DEVIATIONS.md).
-                        self.agent.reset_actor_optimizer()
-                self.log_event("trust", {"member": int(m), "trusted": trusted, "shaped_mean": shaped_mean,
-                                         "pre_mean": pre_mean, "bar": bar, "n_shaped": len(shaped), "n_pre": len(pre)})
-
-    PRE_SHAPING_ACTORS = "pre-shaping-actors.pt"
-
-    def save_pre_shaping_actors(self) -> None:
-        """Keep every live member's actor and actor target as they are before the first shaping phase."""
-        snap = self.agent.snapshot_members(range(len(self.member_ids)), groups=("actor", "actor_target"))
-        snap["member_ids"] = list(self.member_ids)
-        _atomic_write_bytes(self.run_dir / self.PRE_SHAPING_ACTORS, lambda fh: torch.save(snap, fh))
-
-    def _reset_actor(self, position: int) -> None:
-        snap = torch.load(self.run_dir / self.PRE_SHAPING_ACTORS, weights_only=True)
-        self.agent.restore_members(snap, rows=[snap["member_ids"].index(self.member_ids[position])],
-                                   positions=[position])
-
-    def trusted(self) -> np.ndarray:
-        """(P,) booleans: False for the live members that failed the trust check (no longer shaped)."""
-        verdict = self.state.get("trust", {}).get("verdict", {})
-        return np.array([verdict.get(str(m), True) for m in self.member_ids], bool)
-
-    # -- performance-gated annealing (ShapingConfig.anneal_gate) ---------------------------------------
-    def _gate(self) -> dict[str, Any]:
-        """The gate's JSON-able state for the latest shaping phase, per member id: hold returns, recent
-        returns, annealing clock (reset at every shaping phase)."""
-        start = self.state["anneal"]["start"]
-        g = self.state.get("gate")
-        if g is None or g["start"] != start:
-            g = self.state["gate"] = {"start": start, "ref": {}, "recent": {}, "clock": {}}
-        return g
-
-    def _advance_gate(self, finished: Sequence[tuple[int, float, int]]) -> None:
-        since = self._steps_since_shaping()
-        if since is None:
-            return
-        sh, g = self.cfg.shaping, self._gate()
-        held = since <= sh.actor_hold
-        for p, ret, _ in finished:
-            m = str(self.member_ids[p])
-            if held:
-                g["ref"].setdefault(m, []).append(float(ret))
-            else:
-                g["recent"][m] = (g["recent"].get(m, []) + [float(ret)])[-3:]
-        if held:
-            return
-        for m in map(str, self.member_ids):
-            clock = g["clock"].get(m, float(sh.actor_hold))
-            ref, recent = g["ref"].get(m), g["recent"].get(m)
-            if ref and recent:
-                r = float(np.mean(ref))
-                below = float(np.mean(recent)) < r - (1.0 - sh.anneal_gate) * abs(r)
-            else:
-                below = False  # nothing to compare yet: anneal by the step count
-            g["clock"][m] = max(float(sh.actor_hold), clock - sh.anneal_gate_restore) if below else clock + 1.0
-
-    def gate_clock(self) -> Optional[np.ndarray]:
-        """Per-member annealing clocks of gated annealing (None when it is off or not started)."""
-        g = self.state.get("gate")
-        if self.cfg.shaping is None or self.cfg.shaping.anneal_gate <= 0 or g is None \
-                or g["start"] != self.state.get("anneal", {}).get("start"):
-            return None
-        since = float(self._steps_since_shaping())
-        return np.array([g["clock"].get(str(m), since) for m in self.member_ids], np.float32)
+    def update_control(self) -> UpdateControl:
+        """The hooks' wishes for the next TD update, combined: an actor moves only where every hook lets it,
+        and the extra actor losses add up."""
+        controls = [h.update_control(self) for h in self.hooks]
+        train = [c.train_actor for c in controls if not (isinstance(c.train_actor, bool) and c.train_actor)]
+        extras = [c.actor_extra for c in controls if c.actor_extra is not None]
+        mask = np.logical_and.reduce([np.broadcast_to(np.asarray(m, bool), (len(self.member_ids),)) for m in train]) \
+            if train else True
+        extra = extras[0] if len(extras) == 1 else (lambda: sum(f() for f in extras)) if extras else None
+        return UpdateControl(train_actor=mask, actor_extra=extra)
 
     def td_update(self) -> dict[str, np.ndarray]:
-        """One TD3 gradient step on each member's own replay minibatch (plus annealed shaping terms, if any)."""
-        held, window = self.held_members(), self.in_shaping_window()
-        sh = self.cfg.shaping
-        n_step = sh.window_n_step if window and sh.window_n_step > 0 else self.cfg.td3.n_step
-        delay = sh.window_policy_delay if window and not self.actor_held() and sh.window_policy_delay > 0 else None
-        batch = self.buffer.sample(self.cfg.td3.batch_size, self.rng_buffer, n_step, self.cfg.td3.gamma)
-        critic_extra, actor_extra = None, None
-        if self.releasing_actor() and self.cfg.shaping.release_fresh_adam:
-            self.agent.reset_actor_optimizer()
-        annealer = self.annealer()
-        if annealer is not None:
-            critic_extra, actor_extra = annealer.extras(self.t, self.rng_buffer, self.gate_clock(), self.trusted())
-        out = self.agent.update(batch, self.rng_target, critic_extra, actor_extra,
-                                train_actor=~held if held.any() else True, policy_delay=delay)
+        """One TD3 gradient step on each member's own replay minibatch (plus what the hooks ask for)."""
+        td3 = self.cfg.td3
+        batch = self.buffer.sample(td3.batch_size, self.rng_buffer, td3.n_step, td3.gamma)
+        control = self.update_control()
+        out = self.agent.update(batch, self.rng_target, control.actor_extra, train_actor=control.train_actor)
         self._stats.critic_loss.append(out["critic_loss"])
         if "actor_loss" in out:
             self._stats.actor_loss.append(out["actor_loss"])
         return out
-
-    def _steps_since_shaping(self) -> Optional[int]:
-        """Steps since the latest shaping phase (None before the first one, or without shaping)."""
-        spec = self.state.get("anneal")
-        return None if spec is None or self.cfg.shaping is None else self.t - spec["start"]
-
-    def actor_held(self) -> bool:
-        """True for the first ``shaping.actor_hold`` updates after a shaping phase (critics learn, actor waits)."""
-        since = self._steps_since_shaping()
-        return since is not None and since <= self.cfg.shaping.actor_hold
-
-    def held_members(self) -> np.ndarray:
-        """(P,) booleans: the members whose actor is held now (the hold, less the members that lost trust)."""
-        return self.actor_held() & self.trusted()
-
-    def in_shaping_window(self) -> bool:
-        """True for the first ``max(actor_hold, anneal_steps)`` updates after a shaping phase (hold included)."""
-        since = self._steps_since_shaping()
-        return since is not None and since <= max(self.cfg.shaping.actor_hold, self.cfg.shaping.anneal_steps)
-
-    def releasing_actor(self) -> bool:
-        """True at the first update after the hold, the one where DPG resumes."""
-        since = self._steps_since_shaping()
-        return since is not None and since == self.cfg.shaping.actor_hold + 1
-
-    def annealer(self):
-        """The annealed shaping terms of the latest shaping phase, or None (rebuilt after selection/resume)."""
-        spec = self.state.get("anneal")
-        if spec is None or self.cfg.shaping is None or self.cfg.shaping.anneal_steps <= 0:
-            return None
-        clock = self.gate_clock()
-        done = self.t - spec["start"] if clock is None else float(clock.min())
-        if done > self.cfg.shaping.anneal_steps or not self.trusted().any():
-            return None
-        key = (spec["set"], spec["start"], tuple(self.member_ids))
-        if self._annealer is None or self._annealer[0] != key:
-            from qshaping.heuristics.heuristic_set import HeuristicSet
-            from qshaping.shaping.phases import AnnealedShaping, triples_from_set
-
-            triples = triples_from_set(HeuristicSet.load(self.run_dir / spec["set"]), self.scaler.low, self.scaler.high)
-            q_offset = None
-            if "q_offset" in spec:  # per-member baselines of advantage targets, rows of the live members
-                with np.load(self.run_dir / spec["q_offset"]) as z:
-                    row = {int(m): i for i, m in enumerate(z["member_ids"])}
-                    q_offset = z["q_offset"][[row[m] for m in self.member_ids]]
-            self._annealer = (key, AnnealedShaping(self.agent, triples, self.cfg.shaping, spec["start"], q_offset))
-        return self._annealer[1]
 
     # -- evaluation and logging ------------------------------------------------------------------------
     def evaluate(self) -> EvalResult:
@@ -491,7 +383,7 @@ class Trainer:
     def log_event(self, name: str, log: dict[str, Any]) -> None:
         """Append a phase's log to events.jsonl (rewritten on resume, so it never holds duplicates)."""
         entry = {"event": name, "step": self.t, "total_env_steps": self.total_env_steps, **log}
-        self.state.setdefault("event_log", []).append(entry)
+        self.event_log.append(entry)
         with open(self.run_dir / "events.jsonl", "a") as fh:
             fh.write(json.dumps(entry, default=float) + "\n")
 
@@ -536,7 +428,8 @@ class Trainer:
     def _checkpoint_state(self) -> dict[str, Any]:
         return {"version": CHECKPOINT_VERSION, "t": self.t, "total_env_steps": self.total_env_steps,
                 "eval_env_steps": self.eval_env_steps, "metrics_rows": self.metrics_rows,
-                "member_ids": self.member_ids, "done_events": self.done_events, "state": self.state,
+                "member_ids": self.member_ids, "done_events": self.done_events, "event_log": self.event_log,
+                "hooks": {h.name: h.state_dict() for h in self.hooks},
                 "agent": self.agent.full_state(), "buffer": self.buffer.state_dict(), "envs": self.envs.state_dict(),
                 "rng_explore": [g.bit_generator.state for g in self.rng_explore],
                 "rng_noise": [g.bit_generator.state for g in self.rng_noise],
@@ -553,7 +446,7 @@ class Trainer:
         name = f"ckpt-{self.t:09d}-{len(self.done_events):02d}.pt"
         path = ckdir / name
         state = self._checkpoint_state()
-        _atomic_write_bytes(path, lambda fh: torch.save(state, fh))
+        atomic_write_bytes(path, lambda fh: torch.save(state, fh))
         atomic_write_text(ckdir / "latest.json", json.dumps({"checkpoint": name, "step": self.t}) + "\n")
         for old in sorted(ckdir.glob("ckpt-*.pt"))[:-2]:  # keep the two newest
             old.unlink(missing_ok=True)
@@ -573,7 +466,9 @@ class Trainer:
         self.member_ids = list(st["member_ids"])
         self.t, self.total_env_steps = st["t"], st["total_env_steps"]
         self.eval_env_steps, self.metrics_rows = st["eval_env_steps"], st["metrics_rows"]
-        self.done_events, self.state = list(st["done_events"]), st["state"]
+        self.done_events, self.event_log = list(st["done_events"]), list(st["event_log"])
+        for hook in self.hooks:
+            hook.load_state_dict(st["hooks"].get(hook.name, {}))
         self.agent.load_full_state(st["agent"])
         self.buffer.load_state_dict(st["buffer"], grow=True)  # a larger capacity: the run was extended
         self.envs.load_state_dict(st["envs"])
@@ -592,13 +487,13 @@ class Trainer:
         with open(path, newline="") as fh:
             rows = list(csv.reader(fh))
         header, body = rows[0], rows[1:1 + self.metrics_rows]
-        with open(path.with_suffix(".csv.tmp"), "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(header)
-            w.writerows(body)
-        os.replace(path.with_suffix(".csv.tmp"), path)
-        log = self.state.get("event_log", [])
-        atomic_write_text(self.run_dir / "events.jsonl", "".join(json.dumps(e, default=float) + "\n" for e in log))
+        text = io.StringIO(newline="")
+        w = csv.writer(text)
+        w.writerow(header)
+        w.writerows(body)
+        atomic_write_text(path, text.getvalue())
+        atomic_write_text(self.run_dir / "events.jsonl",
+                          "".join(json.dumps(e, default=float) + "\n" for e in self.event_log))
 
 
 def latest_checkpoint(run_dir: Path) -> Optional[Path]:

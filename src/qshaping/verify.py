@@ -1,8 +1,10 @@
 """Rapid verification (the paper's claim): a heuristic's effect is visible right after shaping.
 
 :func:`verify` explores a short while with random actions, evaluates the fresh (unshaped) agent, shapes it
-with the heuristic (Eq. 1 mixed with TD on the explored data, then Eq. 2), and evaluates it again on the same
-fixed episode starts. About a minute on this machine with the defaults. :func:`refine` closes the loop: the
+with the heuristic as ``qshaping train`` would (the task's recipe: Eq. 1 mixed with TD on the explored data
+unless the recipe skips it, then Eq. 2), and evaluates it again on the same fixed episode starts; then it trains
+on under the held, shaped actor until the trust check gives its verdict, as in a run. About a minute on this
+machine with the defaults. :func:`refine` closes the loop: the
 verdict and the contract report go back to the provider as feedback, for a few rounds, and the best program
 is kept.
 """
@@ -14,13 +16,16 @@ import json
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Mapping, Optional
 
 import numpy as np
 
-from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config
-from qshaping.methods import shaping_event, store_program
-from qshaping.run import Trainer, atomic_write_text
+from qshaping.algorithm import QShaping
+from qshaping.fileio import atomic_write_text
+from qshaping.program import store_program
+from qshaping.recipes import default_config
+from qshaping.run import Trainer
+from qshaping.tasks import get_task
 
 
 @dataclass(frozen=True)
@@ -37,6 +42,7 @@ class Verdict:
     episodes: int
     n_good: int
     n_bad: int
+    trusted: Optional[bool] = None  # the trust check's verdict (None: off, or no verdict within the cap)
 
     @property
     def improvement(self) -> float:
@@ -56,36 +62,44 @@ class Verdict:
         if self.before_success is not None:
             succ = f", success {self.before_success:.0%} -> {self.after_success:.0%}"
         word = "HELPS" if self.helps else "does not help"
+        trust = {None: "", True: "; the trust check keeps it", False: "; the trust check DROPS it"}[self.trusted]
         return (f"{self.task}: unshaped {self.before_return:.1f} +- {self.before_std:.1f} -> shaped "
                 f"{self.after_return:.1f} +- {self.after_std:.1f} over {self.episodes} episodes{succ} "
-                f"({self.n_good} good / {self.n_bad} bad triples): the heuristic {word}")
+                f"({self.n_good} good / {self.n_bad} bad triples): the heuristic {word}{trust}")
 
     def to_dict(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "improvement": self.improvement, "helps": self.helps}
 
 
 def verify(task: str, code: str, *, explore_steps: int = 2_000, episodes: int = 5, seed: int = 0,
-           shaping: ShapingConfig = ShapingConfig(), hidden: tuple[int, ...] = (256, 256),
+           shaping: Mapping[str, Any] = (), hidden: tuple[int, ...] = (256, 256),
            run_dir: Optional[Path] = None) -> Verdict:
-    """Shape a fresh agent with the program ``code`` after ``explore_steps`` random steps; compare returns."""
-    sc = dataclasses.replace(shaping, at=(explore_steps,))
-    cfg = RunConfig(task=task, method="qshaping", steps=explore_steps, seed=seed,
-                    td3=TD3Config(hidden=hidden, learning_starts=explore_steps),
-                    eval=EvalConfig(every=explore_steps, episodes=episodes), shaping=sc)
+    """Shape a fresh agent with the program ``code`` after ``explore_steps`` random steps; compare returns.
+
+    The shaping configuration is the task's recipe under ``shaping`` (one phase, at ``explore_steps``)."""
+    trust_cap = (dict(shaping).get("trust_episodes", 3) + 1) * get_task(task).max_episode_steps
+    cfg = default_config(task, "qshaping", steps=explore_steps + trust_cap, seed=seed, population=1,
+                         td3={"hidden": tuple(hidden), "learning_starts": explore_steps},
+                         eval={"every": explore_steps, "episodes": episodes},
+                         shaping={**dict(shaping), "at": (explore_steps,)})
+    qs = QShaping(cfg.shaping)
     with tempfile.TemporaryDirectory() as tmp:
-        tr = Trainer.create(cfg, Path(run_dir) if run_dir else Path(tmp) / "verify")
+        tr = Trainer.create(cfg, Path(run_dir) if run_dir else Path(tmp) / "verify", [qs])
         store_program(tr.run_dir, code)
         while tr.t < explore_steps:
             tr.step()
         before = tr.evaluate()
-        log = shaping_event(cfg, explore_steps, 0).fn(tr)
+        log = qs.shaping_phase(tr, "shaping0", explore_steps)
         after = tr.last_eval[1]
+        while cfg.shaping.trust_episodes > 0 and not qs.state.trusted and tr.t < cfg.steps:
+            tr.step()  # on under the held, shaped actor until the trust check gives its verdict
         tr.close_writer()
     return Verdict(task=task, before_return=float(before.return_mean[0]), after_return=float(after.return_mean[0]),
                    before_std=float(before.return_std[0]), after_std=float(after.return_std[0]),
                    before_success=None if before.success_rate is None else float(before.success_rate[0]),
                    after_success=None if after.success_rate is None else float(after.success_rate[0]),
-                   episodes=episodes, n_good=int(log["n_good"]), n_bad=int(log["n_bad"]))
+                   episodes=episodes, n_good=int(log["n_good"]), n_bad=int(log["n_bad"]),
+                   trusted=qs.state.trusted.get("0"))
 
 
 @dataclass(frozen=True)

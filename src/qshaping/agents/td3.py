@@ -157,30 +157,24 @@ class PopulationTD3(nn.Module):
         return -q1.mean(dim=1)
 
     def update(self, batch: dict[str, torch.Tensor], noise_generators: Sequence[torch.Generator],
-               critic_extra: Optional[Callable[[], torch.Tensor]] = None,
-               actor_extra: Optional[Callable[[], torch.Tensor]] = None,
-               train_actor: "bool | np.ndarray" = True, policy_delay: Optional[int] = None
+               actor_extra: Optional[Callable[[], torch.Tensor]] = None, train_actor: "bool | np.ndarray" = True
                ) -> dict[str, np.ndarray]:
-        """One TD3 gradient step for every member; the actor and targets move every ``policy_delay`` steps.
+        """One TD3 gradient step for every member; the actor and the targets move every ``policy_delay`` steps.
 
-        ``critic_extra``/``actor_extra`` return extra per-member losses (P,) added to the TD3 losses
-        (used to keep shaping terms in the loss for a while after a shaping phase). ``train_actor=False``
-        holds the actor still (the critics and all targets still move): the critics then evaluate the
-        current policy by TD alone; a (P,) boolean array holds the members where it is False.
-        ``policy_delay`` overrides ``cfg.policy_delay`` for this step. The first ``cfg.actor_warmup`` updates
-        hold every actor (critic warm-up).
+        ``actor_extra`` returns an extra per-member loss (P,) added to the DPG loss (Q-shaping's annealed Eq. 2).
+        ``train_actor=False`` holds the actor still (the critics and all targets still move): the critics then
+        evaluate the current policy by TD alone; a (P,) boolean array holds the members where it is False.
         """
         cfg = self.cfg
         critic_loss, q1 = self.critic_loss(batch, noise_generators)
-        total = critic_loss if critic_extra is None else critic_loss + critic_extra()
         self.critic_opt.zero_grad(set_to_none=True)
-        total.sum().backward()  # sum over members: each member's gradient is its own mean's
+        critic_loss.sum().backward()  # sum over members: each member's gradient is its own mean's
         self.critic_opt.step()
         self.n_updates += 1
         out = {"critic_loss": critic_loss.detach().numpy(), "q1_mean": q1.detach().mean(dim=1).numpy()}
-        if self.n_updates % (policy_delay or cfg.policy_delay) == 0:
+        if self.n_updates % cfg.policy_delay == 0:
             held = np.flatnonzero(~np.broadcast_to(np.asarray(train_actor, bool), (self.n_members,)))
-            if len(held) < self.n_members and self.n_updates > cfg.actor_warmup:
+            if len(held) < self.n_members:
                 snap = self.snapshot_members(held, groups=("actor",)) if len(held) else None
                 actor_loss = self.actor_loss(batch["obs"])
                 total = actor_loss if actor_extra is None else actor_loss + actor_extra()

@@ -41,7 +41,7 @@ from qshaping.heuristics.contract import CHECK_NAMES, ContractReport, check_prog
 from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.heuristics.prompt import DEFAULT_MAX_CONFIG_CHARS, Prompt, build_prompt, feedback_message
 from qshaping.heuristics.providers.base import Generation, Provider, ProviderError, sum_usage
-from qshaping.heuristics.providers.cache import atomic_write_text
+from qshaping.fileio import atomic_write_text
 from qshaping.heuristics.sandbox import SandboxLimits
 from qshaping.tasks.base import Task
 

@@ -65,7 +65,8 @@ from scipy.spatial import cKDTree
 
 from qshaping.config import RunConfig
 from qshaping.heuristics.heuristic_set import HeuristicSet
-from qshaping.run import Event, RunError, Trainer, atomic_write_text
+from qshaping.fileio import atomic_write_text
+from qshaping.run import Hook, RunError, Trainer
 from qshaping.tasks import Task, get_task
 
 SHAPED_SUFFIX = "+rs"
@@ -254,7 +255,7 @@ def shaped_task_from_run(run_dir: Path) -> tuple[Task, Task]:
 
 
 def create_reward_shaped_run(cfg: RunConfig, run_dir: Path, spec: RewardShapingSpec, hs: HeuristicSet,
-                             events: Sequence[Event] = (), program: Optional[str] = None,
+                             hooks: Sequence[Hook] = (), program: Optional[str] = None,
                              argv: Optional[Sequence[str]] = None) -> Trainer:
     """A new run that trains on ``spec.base_task`` shaped by ``hs`` and evaluates on the true task.
 
@@ -269,11 +270,11 @@ def create_reward_shaped_run(cfg: RunConfig, run_dir: Path, spec: RewardShapingS
     write_reward_shaping(run_dir, spec, hs, program)
     shaped = reward_shaped_task(base, hs, spec.weight, spec.gamma, spec.k, spec.support)
     cfg = dataclasses.replace(cfg, task=shaped.id)
-    return Trainer.create(cfg, run_dir, events, task=shaped, argv=argv, eval_task=base)
+    return Trainer.create(cfg, run_dir, hooks, task=shaped, argv=argv, eval_task=base)
 
 
-def resume_reward_shaped_run(run_dir: Path, events_for: Callable[[RunConfig], Sequence[Event]] = lambda cfg: ()
+def resume_reward_shaped_run(run_dir: Path, hooks_for: Callable[[RunConfig], Sequence[Hook]] = lambda cfg: ()
                              ) -> Trainer:
     """Continue a run made by :func:`create_reward_shaped_run` (shaped training, true-reward evaluation)."""
     shaped, base = shaped_task_from_run(run_dir)
-    return Trainer.resume(run_dir, events_for, task=shaped, eval_task=base)
+    return Trainer.resume(run_dir, hooks_for, task=shaped, eval_task=base)

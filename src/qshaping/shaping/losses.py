@@ -13,16 +13,6 @@ which tanh saturation turns into pinned actions). Clipping the squared distance 
 Eq. 2 exactly where ``||mu(s) - a|| < m`` and makes it flat (zero gradient) beyond: a bad action repels only
 while the policy is within ``m`` of it. Actions are in the agent's [-1, 1] units, so ``m`` is a fraction of
 the box (default 0.5: a quarter of each component's range).
-
-Q-filtered pull (an option for the annealed phase after shaping; Nair et al. 2018's Q-filter with
-TD3+BC's scale, Fujimoto & Gu 2021):
-
-    L_f(phi) = |Q|_mean / alpha * E_{(s, a) ~ G} [ 1{Q_1(s, a) > Q_1(s, mu(s))} ||mu(s) - a||^2 ]
-
-The policy is pulled toward a heuristic's good action only where the critic itself rates that action above
-the policy's, so the term never works against the critic's own objective, and a policy that is greedy for
-its critic feels no pull at all. ``|Q|_mean`` (mean |Q_1(s, mu(s))|, no gradient) gives the pull the DPG
-loss's scale whatever the task's rewards.
 """
 
 from __future__ import annotations
@@ -52,15 +42,3 @@ def policy_shaping_loss(agent: PopulationTD3, good_s: torch.Tensor, good_a: torc
         d2 = ((agent.policy(bad_s) - bad_a) ** 2).sum(dim=-1)
         loss = loss - lambda2 * d2.clamp(max=margin ** 2).mean(dim=1)
     return loss
-
-
-def filtered_pull_loss(agent: PopulationTD3, good_s: torch.Tensor, good_a: torch.Tensor,
-                       alpha: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """The Q-filtered pull per member (P,), and the fraction of good states where the filter lets it act (P,)."""
-    mu = agent.policy(good_s)
-    with torch.no_grad():
-        q_mu = agent.q1_value(good_s, mu)
-        on = (agent.q1_value(good_s, good_a) > q_mu).float()
-        scale = q_mu.abs().mean(dim=1) / alpha
-    pull = (on * ((mu - good_a) ** 2).sum(dim=-1)).mean(dim=1)
-    return scale * pull, on.mean(dim=1)

@@ -2,13 +2,12 @@
 
 Nothing here knows about tasks, LLMs or run folders: a phase receives the agent, the heuristic triples (raw
 states, actions already in the agent's [-1, 1] units), a TD step to mix in, and per-member generators.
-See ``qshaping.shaping.losses`` for the equations and docs/shaping.md for the choices and their evidence.
+See ``qshaping.shaping.losses`` for the equations and docs/algorithm.md for the choices.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 from typing import Callable, Optional, Sequence
 
 import numpy as np
@@ -17,7 +16,7 @@ import torch
 from qshaping.agents.td3 import PopulationTD3
 from qshaping.config import ShapingConfig
 from qshaping.heuristics.heuristic_set import HeuristicSet
-from qshaping.shaping.losses import filtered_pull_loss, policy_shaping_loss, q_shaping_loss
+from qshaping.shaping.losses import policy_shaping_loss, q_shaping_loss
 
 
 @dataclass(frozen=True)
@@ -53,25 +52,10 @@ def _batch(arrays: Sequence[np.ndarray], idx: np.ndarray) -> list[torch.Tensor]:
 class ShapingLosses:
     """Samples heuristic minibatches per member and evaluates Eq. 1 and Eq. 2 on them."""
 
-    def __init__(self, agent: PopulationTD3, triples: Triples, cfg: ShapingConfig,
-                 q_offset: Optional[np.ndarray] = None) -> None:
-        """``q_offset`` (P, N): per-member baselines added to the heuristic Q (``advantage`` targets); computed
-        from the current target networks when omitted."""
+    def __init__(self, agent: PopulationTD3, triples: Triples, cfg: ShapingConfig) -> None:
         self.agent, self.triples, self.cfg = agent, triples, cfg
         self.all_s, self.all_a, q = triples.union()
-        self.q_offset = None
-        if cfg.q_target == "advantage":
-            self.q_offset = self.state_values(self.all_s) if q_offset is None else np.asarray(q_offset, np.float32)
         self.all_q = np.broadcast_to(q, (agent.n_members, len(q))).astype(np.float32)
-        if self.q_offset is not None:
-            self.all_q = self.all_q + self.q_offset
-
-    @torch.no_grad()
-    def state_values(self, states: np.ndarray) -> np.ndarray:
-        """V(s) = min_i Q'_i(s, mu'(s)) of the target networks, per member: (P, N)."""
-        s = torch.from_numpy(np.broadcast_to(states, (self.agent.n_members, *states.shape)).copy())
-        a = self.agent.policy(s, target=True)
-        return torch.stack(self.agent.q_values(s, a, target=True)).min(dim=0).values.numpy()
 
     def q_loss(self, generators: Sequence[np.random.Generator]) -> torch.Tensor:
         """Eq. 1 on one minibatch of good and bad triples per member: (P,)."""
@@ -103,31 +87,23 @@ class ShapingLosses:
             loss = loss * scale
         return loss
 
-    def filtered_pull(self, generators: Sequence[np.random.Generator]) -> torch.Tensor:
-        """The Q-filtered pull toward good actions (``losses.filtered_pull_loss``) on one minibatch: (P,)."""
-        t = self.triples
-        gs, ga = _batch([t.good_s, t.good_a], _rows(len(t.good_s), self.cfg.batch_size, generators))
-        loss, _ = filtered_pull_loss(self.agent, gs, ga, self.cfg.anneal_q_balance)
-        return loss
-
 
 def shape(agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, generators: Sequence[np.random.Generator],
-          td_loss: Optional[Callable[[], torch.Tensor]] = None) -> tuple[dict[str, list[float]], Optional[np.ndarray]]:
-    """Run one shaping phase in place: ``q_steps`` of Eq. 1, then ``policy_steps`` of Eq. 2.
+          td_loss: Optional[Callable[[], torch.Tensor]] = None) -> dict[str, list[float]]:
+    """Run one shaping phase in place: ``q_steps`` of Eq. 1, then ``policy_steps`` of Eq. 2, then copy the
+    shaped networks into the targets.
 
-    ``td_loss`` returns the per-member TD loss on a fresh replay minibatch; in ``mixed`` mode each Eq. 1 step
-    minimises ``td_loss + q_weight * Eq. 1`` so the critic keeps meeting its TD targets while it is shaped.
-    Returns loss curves (member means, every 50th step) for the run's event log, and the per-member Q
-    baselines used for ``advantage`` targets (None for ``literal``), which annealing must reuse.
+    ``td_loss`` returns the per-member TD loss on a fresh replay minibatch; each Eq. 1 step minimises
+    ``td_loss + Eq. 1`` so the critic keeps meeting its TD targets while it is shaped (Eq. 1 alone without it).
+    Returns loss curves (member means, every 50th step) for the run's event log.
     """
     losses = ShapingLosses(agent, triples, cfg)
     log: dict[str, list[float]] = {"q_shaping_loss": [], "td_loss": [], "policy_shaping_loss": []}
     if cfg.q_shaping:
         for k in range(cfg.q_steps):
-            lq = losses.q_loss(generators)
-            total = cfg.q_weight * lq
-            ltd = None
-            if cfg.q_mode == "mixed" and td_loss is not None:
+            lq = losses.q_loss(generators)  # Eq. 1
+            total, ltd = lq, None
+            if td_loss is not None:
                 ltd = td_loss()
                 total = total + ltd
             agent.critic_opt.zero_grad(set_to_none=True)
@@ -139,23 +115,21 @@ def shape(agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, generators
                     log["td_loss"].append(float(ltd.detach().mean()))
     if cfg.policy_shaping:
         for k in range(cfg.policy_steps):
-            lp = losses.policy_loss(generators)
+            lp = losses.policy_loss(generators)  # Eq. 2
             agent.actor_opt.zero_grad(set_to_none=True)
             lp.sum().backward()
             agent.actor_opt.step()
             if k % 50 == 0 or k == cfg.policy_steps - 1:
                 log["policy_shaping_loss"].append(float(lp.detach().mean()))
-    if cfg.sync_targets:
-        agent.sync_targets()
-    return log, losses.q_offset
+    agent.sync_targets()
+    return log
 
 
 class AnnealedShaping:
-    """Eq. 1 and Eq. 2 kept in the TD3 losses after a shaping phase, with weight 1 -> 0 over ``anneal_steps``."""
+    """Eq. 2 kept in the actor's loss after a shaping phase, with weight 1 -> 0 over ``anneal_steps``."""
 
-    def __init__(self, agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, start: int,
-                 q_offset: Optional[np.ndarray] = None) -> None:
-        self.losses = ShapingLosses(agent, triples, cfg, q_offset)
+    def __init__(self, agent: PopulationTD3, triples: Triples, cfg: ShapingConfig, start: int) -> None:
+        self.losses = ShapingLosses(agent, triples, cfg)
         self.cfg, self.start = cfg, start
 
     def weight(self, t: int) -> float:
@@ -163,34 +137,28 @@ class AnnealedShaping:
             return 0.0
         return max(0.0, 1.0 - (t - self.start) / self.cfg.anneal_steps)
 
-    def extras(self, t: int, generators: Sequence[np.random.Generator], clock: Optional[np.ndarray] = None,
-               members: Optional[np.ndarray] = None
-               ) -> tuple[Optional[Callable[[], torch.Tensor]], Optional[Callable[[], torch.Tensor]]]:
-        """(critic_extra, actor_extra) callables for ``PopulationTD3.update`` at step ``t`` (None when off).
+    def actor_extra(self, t: int, generators: Sequence[np.random.Generator], clock: Optional[np.ndarray] = None,
+                    members: Optional[np.ndarray] = None) -> Optional[Callable[[], torch.Tensor]]:
+        """The annealed Eq. 2 as an extra actor loss for ``PopulationTD3.update`` at step ``t`` (None when off).
 
         ``clock`` (P,): per-member annealing clocks (steps since shaping, as gated annealing counts them)
-        instead of ``t - start``; each member's terms then weigh ``1 - clock / anneal_steps``.
-        ``members`` (P,) booleans: where False, the member's terms weigh 0 (it failed the trust check)."""
+        instead of ``t - start``; each member's term then weighs ``1 - clock / anneal_steps``.
+        ``members`` (P,) booleans: where False, the member's term weighs 0 (it failed the trust check)."""
+        if not self.cfg.policy_shaping:
+            return None
         if clock is None and (members is None or members.all()):
             w = self.weight(t)
             if w <= 0:
-                return None, None
+                return None
         else:
             done = np.full(len(members), t - self.start, np.float32) if clock is None else np.asarray(clock, np.float32)
             w = np.clip(1.0 - done / max(self.cfg.anneal_steps, 1), 0, 1)
             if members is not None:
                 w = np.where(members, w, np.float32(0.0))
             if not bool((w > 0).any()):
-                return None, None
+                return None
             w = torch.from_numpy(w)
-        c = self.cfg
-        critic = (lambda: w * c.q_weight * self.losses.q_loss(generators)) if c.q_shaping and c.anneal_q else None
-        actor = None
-        if c.policy_shaping:
-            term = self.losses.filtered_pull if c.q_filter else partial(self.losses.policy_loss,
-                                                                         q_balance=c.anneal_q_balance)
-            actor = lambda: w * term(generators)  # noqa: E731
-        return critic, actor
+        return lambda: w * self.losses.policy_loss(generators, q_balance=self.cfg.anneal_q_balance)
 
 
 def rank_members(returns: np.ndarray, success: Optional[np.ndarray]) -> list[int]:

@@ -10,7 +10,7 @@ folders resume mid-episode by replaying the actions (see ``qshaping.agents.envs`
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -39,11 +39,7 @@ class Task:
         q_scale: a plausible magnitude of discounted returns (gamma 0.99) on this task; heuristic Q values
             are expected within a few multiples of it.
         max_episode_steps: episode length limit (truncation).
-        shaping_defaults: ``ShapingConfig`` fields that default differently on this task (``qshaping train``
-            applies them under the user's own options).
-        td3_defaults: ``TD3Config`` fields that default differently on this task, for every method on the TD3
-            backbone alike, so baselines and Q-shaping share it (``qshaping train`` applies them under the
-            user's own options; DDPG keeps its actor update at every step).
+        recipe: the name of the task family's defaults in ``qshaping.recipes`` (``classic`` or ``metaworld``).
     """
 
     id: str
@@ -60,8 +56,7 @@ class Task:
     q_scale: float
     max_episode_steps: int
     tags: Sequence[str] = field(default_factory=tuple)
-    shaping_defaults: Mapping[str, Any] = field(default_factory=dict)
-    td3_defaults: Mapping[str, Any] = field(default_factory=dict)
+    recipe: str = "classic"
 
     def make(self) -> gym.Env:
         """Build a fresh env; checks its spaces against the task's declared sizes."""

@@ -262,17 +262,6 @@ def _summary(spec: _Spec) -> str:
     )
 
 
-# The MetaWorld recipe (docs/shaping.md, measured on door-close and window-close): re-shape on the shaped
-# policy's own states (4 phases), no Eq. 1 (the literal heuristic Q fights the TD targets there), and a
-# balanced, performance-gated Eq. 2 anchor after each hold (the released actor otherwise falls).
-SHAPING_DEFAULTS = {"at": (5_000, 7_500, 10_000, 12_500), "q_shaping": False, "anneal_q_balance": 2.5,
-                    "anneal_gate": 0.8}
-# The MetaWorld backbone, for TD3 and Q-shaping alike (docs/shaping.md "The MetaWorld backbone"):
-# 20-step TD targets carry reward back faster over the 500-step episodes, and a slower actor (policy delay 8) lets
-# the critic keep up. Both methods learn faster with it on door-close and window-close (docs/benchmarks.md).
-TD3_DEFAULTS = {"n_step": 20, "policy_delay": 8}
-
-
 def _task(spec: _Spec) -> Task:
     """The :class:`Task` for one MetaWorld spec (no env is built)."""
     env_name = f"{spec.task_id}-v3"
@@ -292,8 +281,7 @@ def _task(spec: _Spec) -> Task:
         q_scale=Q_SCALE,
         max_episode_steps=MAX_EPISODE_STEPS,
         tags=("metaworld", "manipulation", "fixed-goal"),
-        shaping_defaults=SHAPING_DEFAULTS,
-        td3_defaults=TD3_DEFAULTS,
+        recipe="metaworld",  # qshaping.recipes: re-shaping without Eq. 1, gated anchor, n-step 20 / delay 8
     )
 
 
