@@ -9,11 +9,14 @@ import torch
 import pytest
 from conftest import Crash, crash_training, tiny_config
 
-from qshaping import cli, methods
+from qshaping import algorithm, cli, program
 from qshaping.agents.td3 import PopulationTD3
+from qshaping.algorithm import PRE_SHAPING_ACTORS, QShaping
 from qshaping.config import SelectionConfig, ShapingConfig, TD3Config
 from qshaping.heuristics.library import library_path
-from qshaping.methods import HEURISTIC_DIR, event_log, events_for, store_program
+from qshaping.methods import event_log, hooks_for
+from qshaping.program import HEURISTIC_DIR, store_program
+from qshaping.recipes import RECIPES
 from qshaping.run import Trainer, read_metrics
 from qshaping.shaping import phases
 
@@ -26,8 +29,13 @@ def qs_config(**over):
     return tiny_config(**base)
 
 
+def qs(tr: Trainer) -> QShaping:
+    """The run's Q-shaping hook."""
+    return next(h for h in tr.hooks if isinstance(h, QShaping))
+
+
 def create(cfg, path):
-    tr = Trainer.create(cfg, path, events_for(cfg))
+    tr = Trainer.create(cfg, path, hooks_for(cfg))
     store_program(path, library_path(cfg.task).read_text())
     return tr
 
@@ -52,7 +60,7 @@ def test_phases_selection_and_accounting(full_run):
 
 def test_baseline_with_the_same_selection(tmp_path):
     cfg = tiny_config(population=3, steps=400, selection=SelectionConfig(at=200, keep=1))
-    Trainer.create(cfg, tmp_path / "b", events_for(cfg)).train()
+    Trainer.create(cfg, tmp_path / "b", hooks_for(cfg)).train()
     assert [e["event"] for e in event_log(tmp_path / "b")] == ["selection"]
     assert len([r for r in read_metrics(tmp_path / "b") if r["step"] == "400"]) == 1
 
@@ -68,7 +76,7 @@ def _crash(monkeypatch, trainer, where) -> None:
         def boom(*a, **k):
             real(*a, **k)
             raise Crash()
-        monkeypatch.setattr(methods, "shape", boom)
+        monkeypatch.setattr(algorithm, "shape", boom)
     elif where == "selection":
         def boom(self, index):
             raise Crash()
@@ -92,8 +100,8 @@ def test_resume_in_every_phase_equals_uninterrupted(tmp_path, monkeypatch, where
 
     def no_provider(*a, **k):
         raise AssertionError("the provider was asked again on resume")
-    monkeypatch.setattr(methods, "obtain_program", no_provider)
-    Trainer.resume(tmp_path / "crashed", events_for).train()
+    monkeypatch.setattr(program, "obtain_program", no_provider)
+    Trainer.resume(tmp_path / "crashed", hooks_for).train()
     assert read_metrics(tmp_path / "crashed") == read_metrics(full_run)
     assert event_log(tmp_path / "crashed") == event_log(full_run)
 
@@ -101,7 +109,7 @@ def test_resume_in_every_phase_equals_uninterrupted(tmp_path, monkeypatch, where
 def test_extending_a_run_before_its_selection_equals_the_longer_run(tmp_path, full_run):
     """A 400-step Q-shaping run (shaped, annealing, selection due at 400) extended to 600."""
     create(qs_config(steps=400), tmp_path / "ext").train()
-    Trainer.resume(tmp_path / "ext", events_for, steps=600).train()
+    Trainer.resume(tmp_path / "ext", hooks_for, steps=600).train()
     assert read_metrics(tmp_path / "ext") == read_metrics(full_run)
     assert event_log(tmp_path / "ext") == event_log(full_run)
 
@@ -111,45 +119,54 @@ def test_cli_ablation_flags_build_the_right_config():
     base = ["train", "--task", "Pendulum-v1", "--method", "qshaping", "--steps", "100"]
     cfg = cli.config_from_args(p.parse_args(base))
     assert cfg.population == 20 and cfg.selection == SelectionConfig(at=15_000, keep=10)
-    assert cfg.shaping.q_shaping and cfg.shaping.policy_shaping
+    assert cfg.shaping == ShapingConfig()  # what train runs on a classic task is the config's own default
     cfg = cli.config_from_args(p.parse_args(base + ["--no-q-shaping", "--no-policy-shaping", "--no-selection"]))
     assert (cfg.shaping.q_shaping, cfg.shaping.policy_shaping, cfg.selection) == (False, False, None)
-    cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q", "--anneal-q-balance", "2.5",
-                                                    "--shape-at", "5000", "7500", "--hold-noise", "0.3",
-                                                    "--release-fresh-adam", "--q-filter", "--window-n-step", "5",
-                                                    "--window-policy-delay", "8", "--anneal-gate", "0.8",
-                                                    "--anneal-gate-restore", "10", "--trust-episodes", "3",
-                                                    "--trust-margin", "0.5"]))
-    assert (cfg.shaping.anneal_gate_restore, cfg.shaping.trust_episodes, cfg.shaping.trust_margin) == (10, 3, 0.5)
-    assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q, cfg.shaping.anneal_q_balance) == (0, True, 2.5)
-    assert cfg.shaping.hold_noise == 0.3 and cfg.shaping.release_fresh_adam and cfg.shaping.q_filter
-    assert (cfg.shaping.window_n_step, cfg.shaping.window_policy_delay, cfg.shaping.anneal_gate) == (5, 8, 0.8)
-    default = cli.config_from_args(p.parse_args(base)).shaping
-    assert (default.window_n_step, default.window_policy_delay) == (0, 0)
-    assert default.trust_episodes == 3 and ShapingConfig().trust_episodes == 0  # train's default, not the config's
-    assert cli.config_from_args(p.parse_args(base + ["--trust-episodes", "0"])).shaping.trust_episodes == 0
-    assert cfg.shaping.at == (5000, 7500)
-    assert cli.config_from_args(p.parse_args(base)).shaping.actor_hold == ShapingConfig().actor_hold
+    cfg = cli.config_from_args(p.parse_args(base + ["--actor-hold", "0", "--anneal-q-balance", "2.5",
+                                                    "--shape-at", "5000", "7500", "--anneal-gate", "0.8",
+                                                    "--trust-episodes", "0", "--trust-margin", "0.5",
+                                                    "--shaping-batch-size", "64", "--batch-size", "128"]))
+    assert (cfg.shaping.actor_hold, cfg.shaping.anneal_q_balance, cfg.shaping.anneal_gate) == (0, 2.5, 0.8)
+    assert (cfg.shaping.trust_episodes, cfg.shaping.trust_margin, cfg.shaping.at) == (0, 0.5, (5000, 7500))
+    assert (cfg.shaping.batch_size, cfg.td3.batch_size) == (64, 128)
     td3 = cli.config_from_args(p.parse_args(["train", "--population", "6", "--keep", "2", "--steps", "100",
                                              "--n-step", "3"]))
     assert td3.td3.n_step == 3 and cli.config_from_args(p.parse_args(base)).td3.n_step == 1
     assert td3.method == "td3" and td3.shaping is None and td3.selection.keep == 2
 
 
-def test_metaworld_tasks_default_to_their_recipe_under_the_users_options():
-    from qshaping.tasks.metaworld_tasks import SHAPING_DEFAULTS
+def test_every_config_field_with_help_has_exactly_one_flag_and_set_reaches_the_rest():
+    from qshaping.options import FLAGGED, SECTIONS, _fields, flag_name
 
+    p = cli.build_parser()
+    train = next(a for a in p._subparsers._group_actions[0].choices.values() if a.prog.endswith("train"))
+    flags = {s for a in train._actions for s in a.option_strings}
+    for section in FLAGGED:
+        for f in _fields(section):
+            assert flag_name(section, f) in flags, (section, f.name)
+    assert not any(f.name.replace("_", "-") in " ".join(flags) for f in _fields("experimental"))
+    cfg = cli.config_from_args(p.parse_args(["train", "--set", "experimental.actor_warmup=1500",
+                                             "--set", "td3.tau=0.01", "--set", "shaping.heuristic=file:x.py",
+                                             "--method", "qshaping"]))
+    assert (cfg.experimental.actor_warmup, cfg.td3.tau, cfg.shaping.heuristic) == (1500, 0.01, "file:x.py")
+    from qshaping.config import ConfigError
+    with pytest.raises(ConfigError, match="no field 'warmup'"):
+        cli.config_from_args(p.parse_args(["train", "--set", "experimental.warmup=3"]))
+    with pytest.raises(ConfigError, match="SECTION.FIELD=VALUE"):
+        cli.config_from_args(p.parse_args(["train", "--set", "tau=0.01"]))
+    assert set(SECTIONS) == {"td3", "eval", "shaping", "selection", "experimental"}
+
+
+def test_metaworld_tasks_default_to_their_recipe_under_the_users_options():
     p = cli.build_parser()
     base = ["train", "--task", "door-close", "--method", "qshaping", "--steps", "100"]
     sc = cli.config_from_args(p.parse_args(base)).shaping
-    assert sc == ShapingConfig(**{**cli.TRAIN_SHAPING_DEFAULTS, **SHAPING_DEFAULTS})
+    assert sc == ShapingConfig(**RECIPES["metaworld"].shaping)
     assert (sc.at, sc.q_shaping, sc.anneal_q_balance, sc.anneal_gate) == ((5000, 7500, 10000, 12500), False, 2.5, 0.8)
     sc = cli.config_from_args(p.parse_args(base + ["--shape-at", "5000", "--q-shaping", "--anneal-gate", "0"])).shaping
     assert (sc.at, sc.q_shaping, sc.anneal_gate, sc.anneal_q_balance) == ((5000,), True, 0.0, 2.5)
     gym = cli.config_from_args(p.parse_args(["train", "--task", "Pendulum-v1", "--method", "qshaping"])).shaping
-    assert gym == ShapingConfig(**cli.TRAIN_SHAPING_DEFAULTS)
-    with pytest.raises(SystemExit):
-        p.parse_args(base + ["--q-shaping", "--no-q-shaping"])
+    assert gym == ShapingConfig()
 
 
 @pytest.mark.parametrize("method", ["td3", "qshaping", "ddpg"])
@@ -160,33 +177,44 @@ def test_metaworld_runs_share_the_tasks_td3_backbone_under_the_users_options(met
     ref = TD3Config.ddpg() if method == "ddpg" else TD3Config()
     assert td3.n_step == 20 and td3.policy_delay == (1 if method == "ddpg" else 8)
     assert dataclasses.replace(td3, n_step=ref.n_step, policy_delay=ref.policy_delay) == ref  # nothing else moves
-    mine = cli.config_from_args(p.parse_args(base + ["--n-step", "1", "--policy-delay", "2", "--actor-warmup", "7"])).td3
-    assert (mine.n_step, mine.policy_delay, mine.actor_warmup) == (1, 2, 7)
+    mine = cli.config_from_args(p.parse_args(base + ["--n-step", "1", "--policy-delay", "2"])).td3
+    assert (mine.n_step, mine.policy_delay) == (1, 2)
     gym = cli.config_from_args(p.parse_args(["train", "--task", "Pendulum-v1", "--method", method])).td3
     assert gym == ref
 
 
+def test_critic_warmup_holds_every_actor_for_its_first_updates_and_dpg_starts_with_a_fresh_adam(tmp_path):
+    """experimental.actor_warmup: the first N TD updates leave the actors (and their Adam) untouched while the
+    critics and all targets learn; then the actor moves every policy_delay updates, its Adam at step 1."""
+    from qshaping.config import ExperimentalConfig
+    from conftest import tiny_config
+
+    cfg = tiny_config(steps=140, experimental=ExperimentalConfig(actor_warmup=10))
+    tr = Trainer.create(cfg, tmp_path / "w", hooks_for(cfg))
+    while tr.t < cfg.td3.learning_starts:
+        tr.step()
+    actor_moved, target_moved = [], []
+    for _ in range(16):
+        actor = [p.detach().clone() for p in tr.agent.actor.parameters()]
+        target = [p.detach().clone() for p in tr.agent.q1_target.parameters()]
+        tr.step()
+        actor_moved.append(not all(torch.equal(a, b) for a, b in zip(actor, tr.agent.actor.parameters())))
+        target_moved.append(not all(torch.equal(a, b) for a, b in zip(target, tr.agent.q1_target.parameters())))
+        if tr.agent.n_updates == 12:
+            assert {float(st["step"]) for st in tr.agent.actor_opt.state.values()} == {1.0}
+    assert [i + 1 for i, m in enumerate(actor_moved) if m] == [12, 14, 16]
+    assert [i + 1 for i, m in enumerate(target_moved) if m] == list(range(2, 17, 2))
+
+
 def test_ablated_phases_leave_the_networks_alone(tmp_path):
-    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, q_shaping=False, policy_shaping=False,
-                       sync_targets=False, n_states=300)
+    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, q_shaping=False, policy_shaping=False, n_states=300)
     cfg = qs_config(shaping=sc, selection=None, steps=200, population=2)
     tr = create(cfg, tmp_path / "a")
     tr.train()
-    before = [p.detach().clone() for p in tr.agent.parameters()]
-    methods.shaping_event(cfg, 200, 0).fn(tr)
-    assert all(np.array_equal(a.numpy(), b.detach().numpy()) for a, b in zip(before, tr.agent.parameters()))
-
-
-def test_resume_during_annealing_with_advantage_targets(tmp_path):
-    """Advantage targets depend on the pre-shaping critic: annealing after a resume must reuse them."""
-    sc = ShapingConfig(at=(200,), q_steps=30, policy_steps=30, batch_size=32, anneal_steps=300, n_states=300,
-                       q_target="advantage", anneal_q=True, actor_hold=50)
-    cfg = qs_config(shaping=sc)
-    create(cfg, tmp_path / "full").train()
-    # inside the annealing window, before selection rebuilds the annealer anyway
-    crash_training(create(cfg, tmp_path / "crashed"), 333)
-    Trainer.resume(tmp_path / "crashed", events_for).train()
-    assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
+    online = lambda: [p for net in (tr.agent.actor, tr.agent.q1, tr.agent.q2) for p in net.parameters()]  # noqa: E731
+    before = [p.detach().clone() for p in online()]
+    qs(tr).shaping_phase(tr, "shaping0", 200)
+    assert all(np.array_equal(a.numpy(), b.detach().numpy()) for a, b in zip(before, online()))
 
 
 def test_actor_hold_moves_only_the_critics_after_shaping(tmp_path):
@@ -201,12 +229,12 @@ def test_actor_hold_moves_only_the_critics_after_shaping(tmp_path):
     critic = [p.detach().clone() for p in tr.agent.q1.parameters()]
     while tr.t < 260:
         tr.step()
-        assert tr.actor_held()
+        assert qs(tr).actor_held(tr)
         assert all(torch.equal(a, b) for a, b in zip(actor, tr.agent.actor.parameters()))
     assert not all(torch.equal(a, b) for a, b in zip(critic, tr.agent.q1.parameters()))
     while tr.t < 264:
         tr.step()
-    assert not tr.actor_held()
+    assert not qs(tr).actor_held(tr)
     assert not all(torch.equal(a, b) for a, b in zip(actor, tr.agent.actor.parameters()))
 
 
@@ -224,142 +252,6 @@ def test_curves_after_shaping_use_the_shaping_evaluation(full_run):
         assert np.array_equal(after[m].cost, before[m].cost)  # same env steps
 
 
-def test_hold_noise_widens_exploration_only_while_the_actor_is_held(tmp_path):
-    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=0, n_states=300,
-                       actor_hold=60, hold_noise=0.3)
-    cfg = qs_config(shaping=sc, selection=None, steps=300, population=1)
-    tr = create(cfg, tmp_path / "n")
-    crash_training(tr, 201)
-    tr.agent.act = lambda obs: np.zeros((1, tr.task.act_dim), np.float32)  # the noise alone
-
-    def noise_std() -> float:
-        return float(np.std(np.concatenate([tr.act().ravel() for _ in range(800)])))
-
-    assert tr.actor_held() and 0.27 < noise_std() < 0.33
-    tr.t += 100  # past the hold
-    assert not tr.actor_held() and 0.08 < noise_std() < 0.12  # back to td3.exploration_noise (0.1)
-
-
-def spy_td_updates(tr: Trainer) -> dict[int, tuple]:
-    """Records, per step, the n-step of each TD3 update's minibatch and the policy delay it ran with."""
-    seen: dict[int, tuple] = {}
-    sample, update = tr.buffer.sample, tr.agent.update
-    last = {}
-
-    def spy_sample(batch_size, generators, n_step=1, gamma=0.99):
-        assert gamma == tr.cfg.td3.gamma
-        last["n_step"] = n_step
-        return sample(batch_size, generators, n_step, gamma)
-
-    def spy_update(*args, policy_delay=None, **kw):
-        seen[tr.t] = (last["n_step"], policy_delay)
-        return update(*args, policy_delay=policy_delay, **kw)
-
-    tr.buffer.sample, tr.agent.update = spy_sample, spy_update
-    return seen
-
-
-def test_window_n_step_and_policy_delay_only_in_the_post_shaping_window(tmp_path):
-    """Shaping at 200, hold 60, anneal 100: n-step targets for updates 201..300 (the window), the window's
-    policy delay for 261..300 (after the hold), TD3's one-step targets and delay before and after."""
-    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=100, n_states=300,
-                       actor_hold=60, window_n_step=5, window_policy_delay=8)
-    cfg = qs_config(shaping=sc, selection=None, steps=400, population=1)
-    tr = create(cfg, tmp_path / "n")
-    seen = spy_td_updates(tr)
-    tr.train()
-    assert min(seen) < 200 and max(seen) == 400
-    for t, got in seen.items():
-        want = (5, 8) if 261 <= t <= 300 else (5, None) if 201 <= t <= 300 else (1, None)
-        assert got == want, (t, got)
-
-
-def test_policy_delay_override_moves_the_actor_every_kth_update():
-    ag = PopulationTD3(TD3Config(hidden=(8,), learning_starts=0), 3, 1, [torch.Generator().manual_seed(0)],
-                       np.full(3, -1.0), np.full(3, 1.0))
-    rng = np.random.default_rng(0)
-    batch = {"obs": torch.randn(1, 16, 3), "actions": torch.rand(1, 16, 1) * 2 - 1, "rewards": torch.randn(1, 16),
-             "next_obs": torch.randn(1, 16, 3), "terminated": torch.zeros(1, 16)}
-    moved = []
-    for _ in range(16):
-        before = [p.detach().clone() for p in ag.actor.parameters()]
-        ag.update(batch, [torch.Generator().manual_seed(int(rng.integers(1 << 30)))], policy_delay=8)
-        moved.append(not all(torch.equal(a, b) for a, b in zip(before, ag.actor.parameters())))
-    assert [i + 1 for i, m in enumerate(moved) if m] == [8, 16]
-
-
-def test_actor_warmup_moves_the_critics_only_and_dpg_starts_with_a_fresh_adam():
-    """TD3Config.actor_warmup: the first N updates leave the actor (and its Adam) untouched while the critics
-    and their targets learn; after them the actor moves every policy_delay updates, its Adam at step 1."""
-    ag = PopulationTD3(TD3Config(hidden=(8,), learning_starts=0, actor_warmup=10), 3, 1,
-                       [torch.Generator().manual_seed(0)], np.full(3, -1.0), np.full(3, 1.0))
-    rng = np.random.default_rng(0)
-    batch = {"obs": torch.randn(1, 16, 3), "actions": torch.rand(1, 16, 1) * 2 - 1, "rewards": torch.randn(1, 16),
-             "next_obs": torch.randn(1, 16, 3), "terminated": torch.zeros(1, 16)}
-    actor_moved, critic_target_moved = [], []
-    for _ in range(16):
-        actor = [p.detach().clone() for p in ag.actor.parameters()]
-        target = [p.detach().clone() for p in ag.q1_target.parameters()]
-        ag.update(batch, [torch.Generator().manual_seed(int(rng.integers(1 << 30)))])
-        actor_moved.append(not all(torch.equal(a, b) for a, b in zip(actor, ag.actor.parameters())))
-        critic_target_moved.append(not all(torch.equal(a, b) for a, b in zip(target, ag.q1_target.parameters())))
-        if ag.n_updates == 12:
-            steps = {float(st["step"]) for st in ag.actor_opt.state.values()}
-            assert steps == {1.0}, steps
-    assert [i + 1 for i, m in enumerate(actor_moved) if m] == [12, 14, 16]
-    assert [i + 1 for i, m in enumerate(critic_target_moved) if m] == list(range(2, 17, 2))
-
-
-@pytest.mark.parametrize("fresh", [False, True])
-def test_release_fresh_adam_restarts_the_actor_optimizer_when_the_hold_ends(tmp_path, fresh):
-    """With ``release_fresh_adam`` the first DPG step after the hold is Adam's first (step count 1, new
-    moments); without it the actor's Adam keeps counting from the policy-shaping phase."""
-    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=30, batch_size=32, anneal_steps=0, n_states=300,
-                       actor_hold=60, release_fresh_adam=fresh)
-    cfg = qs_config(shaping=sc, selection=None, steps=300, population=1)
-    tr = create(cfg, tmp_path / "a")
-    crash_training(tr, 201)
-
-    def adam_steps() -> int:
-        st = tr.agent.actor_opt.state
-        return int(next(iter(st.values()))["step"]) if st else 0
-
-    shaped = adam_steps()  # DPG steps before shaping plus the 30 policy-shaping steps
-    assert shaped >= 30
-    while tr.t < 260:
-        tr.step()
-    assert adam_steps() == shaped and not tr.releasing_actor()  # held: no actor steps
-    while tr.t < 264:  # t = 261 is the release; the actor steps on every second update
-        tr.step()
-    assert adam_steps() == (2 if fresh else shaped + 2)
-
-
-def test_q_filtered_anneal_trains_through_the_release(tmp_path):
-    """A run with the Q-filtered annealed pull gets through shaping, the hold and the release, and its actor
-    moves after the release (the filtered term and DPG both act)."""
-    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=200, n_states=300,
-                       actor_hold=30, q_filter=True, anneal_q_balance=2.5)
-    cfg = qs_config(shaping=sc, selection=None, steps=300, population=2)
-    tr = create(cfg, tmp_path / "f")
-    crash_training(tr, 221)
-    assert tr.actor_held() and tr.annealer() is not None
-    held = [p.detach().clone() for p in tr.agent.actor.parameters()]
-    while tr.t < 240:
-        tr.step()
-    assert not tr.actor_held()
-    assert not all(torch.equal(a, b) for a, b in zip(held, tr.agent.actor.parameters()))
-
-
-def test_td3_n_step_is_used_outside_the_window_and_the_window_can_override_it(tmp_path):
-    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=0, n_states=300,
-                       actor_hold=60, window_n_step=7)
-    cfg = qs_config(shaping=sc, selection=None, steps=300, population=1, td3={"n_step": 3})
-    tr = create(cfg, tmp_path / "n")
-    seen = spy_td_updates(tr)
-    tr.train()
-    assert seen and all(n == (7 if 201 <= t <= 260 else 3) for t, (n, _) in seen.items())
-
-
 def test_gated_annealing_runs_each_clock_back_while_the_return_is_below_the_holds(tmp_path):
     """anneal_gate 0.8: after the hold a member's clock advances while its recent return is >= its hold
     return minus 20% of its size, and runs back (not below the hold's end) while it is below."""
@@ -367,34 +259,20 @@ def test_gated_annealing_runs_each_clock_back_while_the_return_is_below_the_hold
                        actor_hold=60, anneal_gate=0.8)
     tr = create(qs_config(shaping=sc, selection=None, steps=400, population=2), tmp_path / "g")
     crash_training(tr, 201)  # shaped at 200: step 201 is the first update of the hold
-    tr._advance_gate([(0, -100.0, 200), (1, -300.0, 200)])  # hold returns: thresholds -120 and -360
-    assert tr.gate_clock().tolist() == [1.0, 1.0]  # during the hold: the step count
+    qs(tr)._advance_gate(tr, [(0, -100.0, 200), (1, -300.0, 200)])  # hold returns: thresholds -120 and -360
+    assert qs(tr).anneal_clock(tr).tolist() == [1.0, 1.0]  # during the hold: the step count
     tr.t = 270  # past the hold (60)
-    tr._advance_gate([])  # no episode since the release yet: the clocks run
-    assert tr.gate_clock().tolist() == [61.0, 61.0]
-    tr._advance_gate([(0, -150.0, 200), (1, -350.0, 200)])  # member 0 below its threshold, member 1 not
-    assert tr.gate_clock().tolist() == [60.0, 62.0]
-    tr._advance_gate([])
-    assert tr.gate_clock().tolist() == [60.0, 63.0]  # never below the hold's end
-    tr._advance_gate([(0, -50.0, 200), (0, -50.0, 200)])  # mean of the last 3: -83 >= -120
-    assert tr.gate_clock().tolist() == [61.0, 64.0]
+    qs(tr)._advance_gate(tr, [])  # no episode since the release yet: the clocks run
+    assert qs(tr).anneal_clock(tr).tolist() == [61.0, 61.0]
+    qs(tr)._advance_gate(tr, [(0, -150.0, 200), (1, -350.0, 200)])  # member 0 below its threshold, member 1 not
+    assert qs(tr).anneal_clock(tr).tolist() == [60.0, 62.0]
+    qs(tr)._advance_gate(tr, [])
+    assert qs(tr).anneal_clock(tr).tolist() == [60.0, 63.0]  # never below the hold's end
+    qs(tr)._advance_gate(tr, [(0, -50.0, 200), (0, -50.0, 200)])  # mean of the last 3: -83 >= -120
+    assert qs(tr).anneal_clock(tr).tolist() == [61.0, 64.0]
     tr.save_checkpoint()  # the clocks and returns are part of the run's state
-    assert Trainer.resume(tmp_path / "g", events_for).gate_clock().tolist() == [61.0, 64.0]
-
-
-def test_gate_restore_runs_the_clock_back_faster(tmp_path):
-    sc = ShapingConfig(at=(200,), q_steps=10, policy_steps=10, batch_size=32, anneal_steps=300, n_states=300,
-                       actor_hold=60, anneal_gate=0.8, anneal_gate_restore=25)
-    tr = create(qs_config(shaping=sc, selection=None, steps=400, population=1), tmp_path / "r")
-    crash_training(tr, 201)
-    tr._advance_gate([(0, -100.0, 200)])
-    tr.t = 300
-    for _ in range(40):  # past the hold the clock starts at its end (60) and runs on, one per step
-        tr._advance_gate([])
-    tr._advance_gate([(0, -500.0, 200)])
-    assert tr.gate_clock().tolist() == [75.0]
-    tr._advance_gate([])
-    assert tr.gate_clock().tolist() == [60.0]  # not below the hold's end
+    resumed = Trainer.resume(tmp_path / "g", hooks_for)
+    assert qs(resumed).anneal_clock(resumed).tolist() == [61.0, 64.0]
 
 
 def test_resume_during_gated_annealing(tmp_path):
@@ -403,7 +281,7 @@ def test_resume_during_gated_annealing(tmp_path):
     cfg = qs_config(shaping=sc, selection=None, population=2)
     create(cfg, tmp_path / "full").train()
     crash_training(create(cfg, tmp_path / "crashed"), 433)
-    Trainer.resume(tmp_path / "crashed", events_for).train()
+    Trainer.resume(tmp_path / "crashed", hooks_for).train()
     assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
 
 
@@ -443,25 +321,25 @@ def test_trust_check_releases_the_members_whose_shaped_episodes_do_not_beat_the_
                        actor_hold=100, trust_episodes=2)
     tr = create(qs_config(shaping=sc, selection=None, steps=400, population=2), tmp_path / "t")
     crash_training(tr, 201)  # shaped at 200; the episode that ended at 200 was recorded as "before"
-    assert sorted(tr.state["trust"]["pre"]) == ["0", "1"] and not tr.state["trust"]["verdict"]
-    tr.state["trust"]["pre"] = {"0": [-1300.0, -1100.0], "1": [-1300.0, -1100.0]}  # bar: -1200 + 100 = -1100
+    assert sorted(qs(tr).state.pre_returns) == ["0", "1"] and not qs(tr).state.trusted
+    qs(tr).state.pre_returns = {"0": [-1300.0, -1100.0], "1": [-1300.0, -1100.0]}  # bar: -1200 + 100 = -1100
     tr.t = 202
-    tr._track_trust([(0, -900.0, 1), (1, -1050.0, 1), (1, -1300.0, 400)])  # the last began before shaping
-    assert tr.trusted().tolist() == [True, True]  # one shaped episode each: no verdict yet
+    qs(tr)._trust_check(tr, [(0, -900.0, 1), (1, -1050.0, 1), (1, -1300.0, 400)])  # the last began before shaping
+    assert qs(tr).trusted(tr).tolist() == [True, True]  # one shaped episode each: no verdict yet
     shaped_actor = [p.detach().clone() for p in tr.agent.actor.parameters()]
-    tr._track_trust([(0, -800.0, 1), (1, -1200.0, 1)])  # means: -850 (trusted) and -1125 (not above -1100)
-    assert tr.trusted().tolist() == [True, False] and tr.held_members().tolist() == [True, False]
+    qs(tr)._trust_check(tr, [(0, -800.0, 1), (1, -1200.0, 1)])  # means: -850 (trusted) and -1125 (not above -1100)
+    assert qs(tr).trusted(tr).tolist() == [True, False] and (qs(tr).actor_held(tr) & qs(tr).trusted(tr)).tolist() == [True, False]
     # member 1 has its actor from before shaping back (weights and Adam moments); member 0 keeps its shaped one
-    pre = torch.load(tmp_path / "t" / Trainer.PRE_SHAPING_ACTORS, weights_only=True)
+    pre = torch.load(tmp_path / "t" / PRE_SHAPING_ACTORS, weights_only=True)
     for p, old, (value, moments) in zip(tr.agent.actor.parameters(), shaped_actor, pre["rows"]):
         assert torch.equal(p[1], value[1]) and not torch.equal(p[1], old[1]) and torch.equal(p[0], old[0])
         assert moments and all(torch.equal(v[1], moments[k][1]) for k, v in tr.agent.actor_opt.state[p].items()
                                if v.dim() > 0)
     assert all(torch.equal(a[1], v[1]) for a, (v, _) in zip(tr.agent.actor_target.parameters(),
                                                            pre["rows"][len(shaped_actor):]))
-    log = [e for e in tr.state["event_log"] if e["event"] == "trust"]
+    log = [e for e in tr.event_log if e["event"] == "trust"]
     assert [(e["member"], e["trusted"], e["bar"]) for e in log] == [(0, True, -1100.0), (1, False, -1100.0)]
-    _, actor_extra = tr.annealer().extras(tr.t, tr.rng_buffer, None, tr.trusted())
+    actor_extra = qs(tr)._annealed_eq2(tr).actor_extra(tr.t, tr.rng_buffer, None, qs(tr).trusted(tr))
     w = actor_extra()
     assert w[0] > 0 and w[1] == 0  # the untrusted member's Eq. 2 anchor is off
     held0, free1 = _member_rows(tr.agent, 0), _member_rows(tr.agent, 1)
@@ -470,7 +348,8 @@ def test_trust_check_releases_the_members_whose_shaped_episodes_do_not_beat_the_
     assert all(torch.equal(a, b) for a, b in zip(held0, _member_rows(tr.agent, 0)))
     assert not all(torch.equal(a, b) for a, b in zip(free1, _member_rows(tr.agent, 1)))
     tr.save_checkpoint()
-    assert Trainer.resume(tmp_path / "t", events_for).trusted().tolist() == [True, False]
+    resumed = Trainer.resume(tmp_path / "t", hooks_for)
+    assert qs(resumed).trusted(resumed).tolist() == [True, False]
 
 
 
@@ -480,12 +359,12 @@ def test_when_every_member_fails_the_trust_check_the_actors_adam_starts_afresh(t
                        actor_hold=100, trust_episodes=1)
     tr = create(qs_config(shaping=sc, selection=None, steps=400, population=2), tmp_path / "t")
     crash_training(tr, 201)
-    tr.state["trust"]["pre"] = {"0": [-1300.0, -1100.0], "1": [-1300.0, -1100.0]}
+    qs(tr).state.pre_returns = {"0": [-1300.0, -1100.0], "1": [-1300.0, -1100.0]}
     tr.t = 202
-    tr._track_trust([(0, -1500.0, 1)])
-    assert tr.trusted().tolist() == [False, True] and tr.agent.actor_opt.state  # member 1 keeps its Adam state
-    tr._track_trust([(1, -1500.0, 1)])
-    assert tr.trusted().tolist() == [False, False] and not tr.agent.actor_opt.state
+    qs(tr)._trust_check(tr, [(0, -1500.0, 1)])
+    assert qs(tr).trusted(tr).tolist() == [False, True] and tr.agent.actor_opt.state  # member 1 keeps its Adam state
+    qs(tr)._trust_check(tr, [(1, -1500.0, 1)])
+    assert qs(tr).trusted(tr).tolist() == [False, False] and not tr.agent.actor_opt.state
     while not tr.agent.actor_opt.state:  # the first actor update (every policy_delay-th step) after the reset
         tr.step()
     assert [int(st["step"]) for st in tr.agent.actor_opt.state.values()] == [1] * len(list(tr.agent.actor.parameters()))
@@ -496,14 +375,14 @@ def test_later_shaping_phases_leave_untrusted_members_alone(tmp_path):
     cfg = qs_config(shaping=sc, selection=None, steps=400, population=2)
     tr = create(cfg, tmp_path / "l")
     crash_training(tr, 230)  # about to take step 230: the second phase is next
-    tr.state["trust"]["verdict"] = {"1": False}
+    qs(tr).state.trusted = {"1": False}
     nets = lambda m: [t.clone() for t in tr.agent.member_state(m).values()]  # noqa: E731
     before0, before1 = nets(0), nets(1)
-    events_for(cfg)[1].fn(tr)
+    qs(tr).events()[1].fn(tr)
     assert all(torch.equal(a, b) for a, b in zip(before1, nets(1)))  # every network and target
     assert not all(torch.equal(a, b) for a, b in zip(before0, nets(0)))
-    tr.state["trust"]["verdict"]["0"] = False  # no member left to shape: the phase does not run
-    assert events_for(cfg)[1].fn(tr) == {"skipped": "no member trusts the heuristic", "members": [0, 1]}
+    qs(tr).state.trusted["0"] = False  # no member left to shape: the phase does not run
+    assert qs(tr).events()[1].fn(tr) == {"skipped": "no member trusts the heuristic", "members": [0, 1]}
     assert all(torch.equal(a, b) for a, b in zip(before1, nets(1)))
 
 
@@ -517,7 +396,7 @@ def test_trust_verdicts_from_real_episodes_and_resume(tmp_path):
     assert sorted(e["member"] for e in log) == [0, 1] and all(e["step"] == 400 for e in log)
     assert all(e["trusted"] == (e["shaped_mean"] > e["bar"]) and e["n_pre"] == 1 for e in log)
     crash_training(create(cfg, tmp_path / "crashed"), 433)
-    Trainer.resume(tmp_path / "crashed", events_for).train()
+    Trainer.resume(tmp_path / "crashed", hooks_for).train()
     assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
     assert event_log(tmp_path / "crashed") == event_log(tmp_path / "full")
 
@@ -529,9 +408,9 @@ def test_trusted_members_train_exactly_as_without_the_check(tmp_path):
     with_check = qs_config(shaping=sc, selection=None, population=2)
     tr = create(with_check, tmp_path / "on")
     crash_training(tr, 201)
-    tr.state["trust"]["pre"] = {"0": [-1e9], "1": [-1e9]}  # any shaped return beats these
+    qs(tr).state.pre_returns = {"0": [-1e9], "1": [-1e9]}  # any shaped return beats these
     tr.save_checkpoint()
-    Trainer.resume(tmp_path / "on", events_for).train()
+    Trainer.resume(tmp_path / "on", hooks_for).train()
     assert [e["trusted"] for e in event_log(tmp_path / "on") if e["event"] == "trust"] == [True, True]
     create(qs_config(shaping=dataclasses.replace(sc, trust_episodes=0), selection=None, population=2),
            tmp_path / "off").train()
@@ -560,9 +439,20 @@ def test_a_reset_after_selection_finds_the_members_own_pre_shaping_actor(tmp_pat
     tr = create(qs_config(shaping=sc, selection=None, steps=400, population=3), tmp_path / "s")
     crash_training(tr, 201)
     tr.select_members([0, 2])  # member id 2 now sits at position 1
-    tr.state["trust"]["pre"] = {"0": [0.0], "2": [0.0]}
+    qs(tr).state.pre_returns = {"0": [0.0], "2": [0.0]}
     tr.t = 202
-    tr._track_trust([(1, -1.0, 1)])  # member 2 fails
-    pre = torch.load(tmp_path / "s" / Trainer.PRE_SHAPING_ACTORS, weights_only=True)
-    assert pre["member_ids"] == [0, 1, 2] and tr.trusted().tolist() == [True, False]
+    qs(tr)._trust_check(tr, [(1, -1.0, 1)])  # member 2 fails
+    pre = torch.load(tmp_path / "s" / PRE_SHAPING_ACTORS, weights_only=True)
+    assert pre["member_ids"] == [0, 1, 2] and qs(tr).trusted(tr).tolist() == [True, False]
     assert all(torch.equal(p[1], v[2]) for p, (v, _) in zip(tr.agent.actor.parameters(), pre["rows"]))
+
+
+def test_the_run_loop_names_no_phase_of_q_shaping():
+    """run.py is the generic loop: Q-shaping's phases live in algorithm.py, behind the Hook interface."""
+    import re
+    from pathlib import Path
+
+    import qshaping.run
+
+    text = Path(qshaping.run.__file__).read_text().replace("qshaping", "")
+    assert not re.findall(r"shap|anneal|trust|\bhold\b|\bheld\b|gate", text, flags=re.I)

@@ -35,12 +35,11 @@ def gens():
 
 def test_q_and_policy_shaping_move_the_networks_the_right_way():
     ag, tr = agent(), toy_triples()
-    cfg = ShapingConfig(q_steps=1000, policy_steps=1000, q_mode="sequential", batch_size=64)
+    cfg = ShapingConfig(q_steps=1000, policy_steps=1000, batch_size=64)  # no td_loss: Eq. 1 alone
     s = torch.from_numpy(np.broadcast_to(tr.good_s, (P, *tr.good_s.shape)).copy())
     with torch.no_grad():
         dist_good_before = (ag.policy(s) - torch.from_numpy(tr.good_a)).abs().mean()
-    log, offset = shape(ag, tr, cfg, gens())
-    assert offset is None  # literal targets need no baselines
+    log = shape(ag, tr, cfg, gens())
     assert log["q_shaping_loss"][-1] < 0.2 * log["q_shaping_loss"][0]
     assert log["policy_shaping_loss"][-1] < log["policy_shaping_loss"][0]
     with torch.no_grad():
@@ -67,7 +66,7 @@ def test_push_away_term_is_bounded():
 @pytest.mark.parametrize("flag", ["q_shaping", "policy_shaping"])
 def test_ablation_flags_switch_phases_off(flag):
     ag, tr = agent(), toy_triples()
-    cfg = dataclasses.replace(ShapingConfig(q_steps=20, policy_steps=20, sync_targets=False), **{flag: False})
+    cfg = dataclasses.replace(ShapingConfig(q_steps=20, policy_steps=20), **{flag: False})
     critic_before = [p.detach().clone() for p in ag.q1.parameters()]
     actor_before = [p.detach().clone() for p in ag.actor.parameters()]
     shape(ag, tr, cfg, gens())
@@ -76,26 +75,24 @@ def test_ablation_flags_switch_phases_off(flag):
     assert (critic_same, actor_same) == ((True, False) if flag == "q_shaping" else (False, True))
 
 
-def test_mixed_mode_uses_the_td_loss():
+def test_eq1_steps_are_mixed_with_the_td_loss():
     calls = []
 
     def td():
         calls.append(1)
         return torch.zeros(P, requires_grad=True)
 
-    shape(agent(), toy_triples(), ShapingConfig(q_steps=7, policy_steps=0, q_mode="mixed"), gens(), td_loss=td)
+    shape(agent(), toy_triples(), ShapingConfig(q_steps=7, policy_steps=0), gens(), td_loss=td)
     assert len(calls) == 7
 
 
 def test_annealed_weight_decays_to_zero():
-    a = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100, anneal_q=True), start=1000)
+    a = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100), start=1000)
     assert a.weight(1000) == 1.0 and a.weight(1050) == 0.5 and a.weight(1100) == 0.0
-    assert a.extras(1200, gens()) == (None, None)
-    critic, actor = a.extras(1010, gens())
-    assert critic().shape == (P,) and actor().shape == (P,)
-    policy_only = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100, anneal_q=False), 1000)
-    critic, actor = policy_only.extras(1010, gens())
-    assert critic is None and actor().shape == (P,)
+    assert a.actor_extra(1200, gens()) is None
+    assert a.actor_extra(1010, gens())().shape == (P,)
+    off = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100, policy_shaping=False), 1000)
+    assert off.actor_extra(1010, gens()) is None  # the Eq. 2 ablation anneals nothing
 
 
 def test_annealing_clocks_weigh_each_member_on_its_own():
@@ -103,11 +100,11 @@ def test_annealing_clocks_weigh_each_member_on_its_own():
     a = AnnealedShaping(agent(), toy_triples(), ShapingConfig(anneal_steps=100), start=0)
     clock = np.full(P, 50.0)
     clock[0] = 100.0
-    _, actor = a.extras(0, gens(), clock=clock)
-    full = a.extras(50, gens())[1]().detach()
+    actor = a.actor_extra(0, gens(), clock=clock)
+    full = a.actor_extra(50, gens())().detach()
     got = actor().detach()
     assert float(got[0]) == 0.0 and torch.allclose(got[1:], full[1:])
-    assert a.extras(0, gens(), clock=np.full(P, 150.0)) == (None, None)
+    assert a.actor_extra(0, gens(), clock=np.full(P, 150.0)) is None
 
 
 def test_ranking_success_first_then_return():
@@ -142,33 +139,3 @@ def test_q_balance_scales_eq2_by_the_critics_q_scale():
     with torch.no_grad():
         scale = ag.q_values(gs, ag.policy(gs))[0].abs().mean(dim=1) / 2.5
     assert torch.allclose(balanced, plain * scale)
-
-
-def test_q_filtered_pull_acts_only_where_the_critic_prefers_the_good_action():
-    """After Eq. 1 on the toy set the critic rates good actions above the (unshaped) policy's almost everywhere,
-    so the filter is on; once the policy takes the good actions and the critic rates them equal or lower, the
-    pull is zero. No push-away term, and the config refuses the filter without its alpha."""
-    from qshaping.shaping.losses import filtered_pull_loss
-
-    ag, tr = agent(), toy_triples(64)
-    s = torch.from_numpy(np.broadcast_to(tr.good_s, (P, *tr.good_s.shape)).copy())
-    a = torch.from_numpy(np.broadcast_to(tr.good_a, (P, *tr.good_a.shape)).copy())
-    shape(ag, tr, ShapingConfig(q_steps=800, policy_steps=0, q_mode="sequential", batch_size=64), gens())
-    loss, on = filtered_pull_loss(ag, s, a, alpha=2.5)
-    assert bool((on > 0.8).all()) and bool((loss > 0).all())
-    # Hand-built check of the mask: only rows where Q1(s, a) > Q1(s, mu(s)) contribute.
-    with torch.no_grad():
-        mu = ag.policy(s)
-        mask = (ag.q_values(s, a)[0] > ag.q_values(s, mu)[0]).float()
-        scale = ag.q_values(s, mu)[0].abs().mean(dim=1) / 2.5
-        expected = scale * (mask * ((mu - a) ** 2).sum(-1)).mean(dim=1)
-    assert torch.allclose(loss, expected)
-    # A critic that rates every action the same: the strict filter is off, the pull is exactly zero.
-    for layer in ag.q1.layers:
-        torch.nn.init.zeros_(layer.weight)
-    loss, on = filtered_pull_loss(ag, s, a, alpha=2.5)
-    assert bool((on == 0).all()) and bool((loss == 0).all())
-    with pytest.raises(ValueError, match="anneal_q_balance"):
-        ShapingConfig(q_filter=True)
-    annealed = AnnealedShaping(ag, tr, ShapingConfig(anneal_steps=100, q_filter=True, anneal_q_balance=2.5), 0)
-    assert annealed.extras(10, gens())[1]().shape == (P,)

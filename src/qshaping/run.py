@@ -6,7 +6,7 @@ The run folder holds everything needed to read or continue the run:
 <run>/config.json        the RunConfig
 <run>/provenance.json    git commit, package versions, host, seed, command line
 <run>/metrics.csv        one row per member per evaluation (deterministic numbers only)
-<run>/events.jsonl       phases that ran (shaping, selection, ...) with their logs
+<run>/events.jsonl       the events (one-off phases) that ran, with their logs
 <run>/tb/                TensorBoard events
 <run>/checkpoints/       ckpt-<step>.pt (atomic writes) and latest.json
 <run>/status.json        running / complete
@@ -14,9 +14,9 @@ The run folder holds everything needed to read or continue the run:
 
 :class:`Trainer` is the plain TD3 loop of a population: act, step every member's env, store, one TD3 update,
 evaluate, checkpoint. A method is the loop plus its :class:`Hook` s (``qshaping.methods.hooks_for``): phases
-that run once at a given per-agent step (:class:`Event`), what the next TD update may do (hold actors, add an
-actor loss), what happens when episodes end, and the state they keep, saved with every checkpoint. The loop
-itself knows no method: Q-shaping's hook is ``qshaping.algorithm.QShaping``. Everything random comes from
+that run once at a given per-agent step (:class:`Event`), what the next TD update may do (keep some actors
+still, add an actor loss), what happens when episodes end, and the state they keep, saved with every checkpoint. The loop
+itself knows no method (``qshaping.algorithm`` holds Algorithm 1's hooks). Everything random comes from
 named streams of one :class:`~qshaping.seeding.SeedTree`, per member, so a population of ``P`` equals ``P``
 single runs with member indices ``0..P-1``, and a resumed run equals an uninterrupted one.
 """
@@ -49,7 +49,7 @@ from qshaping.fileio import atomic_write_bytes, atomic_write_text
 from qshaping.seeding import SeedTree
 from qshaping.tasks import Task, get_task
 
-CHECKPOINT_VERSION = 2  # 2: hook states (was: one JSON dict that Q-shaping's phases shared)
+CHECKPOINT_VERSION = 2  # 2: each hook's own state (1: one JSON dict shared by the methods)
 METRIC_FIELDS = ("step", "total_env_steps", "member", "return_mean", "return_std", "success_rate",
                  "length_mean", "train_episodes", "train_return_mean", "critic_loss", "actor_loss")
 
@@ -69,7 +69,7 @@ class Event:
 
 @dataclass(frozen=True)
 class UpdateControl:
-    """What a hook asks of the next TD update: ``train_actor`` (a bool, or (P,) booleans: False holds that
+    """What a hook asks of the next TD update: ``train_actor`` (a bool, or (P,) booleans: False keeps that
     member's actor while its critics and all targets still move) and an extra per-member actor loss (P,)."""
 
     train_actor: "bool | np.ndarray" = True
@@ -144,7 +144,7 @@ class Trainer:
                  eval_task: Optional[Task] = None):
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.task = task or get_task(cfg.task)
-        self.eval_task = eval_task or self.task  # e.g. the true-reward task when training on a shaped reward
+        self.eval_task = eval_task or self.task  # e.g. the true-reward task when training on another reward
         P = cfg.population
         # Member p draws every stream from SeedTree(seed + p): a population of P with seed s is exactly P
         # single runs with seeds s .. s+P-1 (space population seeds by P to keep members disjoint).
@@ -185,7 +185,7 @@ class Trainer:
     @classmethod
     def create(cls, cfg: RunConfig, run_dir: Path, hooks: Sequence[Hook] = (), task: Optional[Task] = None,
                argv: Optional[Sequence[str]] = None, eval_task: Optional[Task] = None) -> "Trainer":
-        """Start a new run in ``run_dir`` (which must not hold a run already)."""
+        """Start a new run in ``run_dir`` (a folder without a run in it)."""
         run_dir = Path(run_dir)
         if (run_dir / "config.json").exists():
             raise RunError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it, "
@@ -241,7 +241,7 @@ class Trainer:
 
     # -- the loop --------------------------------------------------------------------------------------
     def prepare(self) -> None:
-        """Let every hook do its work before training starts (Q-shaping: obtain and store the program)."""
+        """Let every hook do its work before training starts (e.g. obtain a program), so it costs no training."""
         for hook in self.hooks:
             hook.prepare(self)
 
@@ -381,7 +381,7 @@ class Trainer:
         return res
 
     def log_event(self, name: str, log: dict[str, Any]) -> None:
-        """Append a phase's log to events.jsonl (rewritten on resume, so it never holds duplicates)."""
+        """Append a phase's log to events.jsonl (rewritten on resume, so it never has duplicates)."""
         entry = {"event": name, "step": self.t, "total_env_steps": self.total_env_steps, **log}
         self.event_log.append(entry)
         with open(self.run_dir / "events.jsonl", "a") as fh:
