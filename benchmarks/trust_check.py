@@ -1,9 +1,9 @@
 """The trust check's verdicts: does it keep good programs and drop wrong ones?
 
 For each task and program kind (the library program, and its flipped and random corruptions, as in
-``unbiasedness.py``), a Q-shaping population of K members (seeds s..s+K-1) with the task's shaping defaults
-(``qshaping train``'s: the MetaWorld recipe on MetaWorld, the paper's single phase elsewhere) plus
-``trust_episodes`` is trained only until every member has its verdict (or the hold ends). It prints each
+``unbiasedness.py``), a Q-shaping population of K members (seeds s..s+K-1) with ``qshaping train``'s
+defaults (the task's recipe; any of its options as a flag here, e.g. --trust-episodes) is trained only until
+every member has its verdict (or the hold ends); TD3 learns from the first shaping step. It prints each
 member's verdict with its pre-shaping mean, the bar (mean + margin * std) and its shaped mean, and per
 task the counts: library programs kept (should be K of K), corrupt programs dropped (should be K of K).
 
@@ -12,7 +12,7 @@ same options and ``--trust-episodes``: runs are deterministic, so a verdict here
 
 Usage:
   python benchmarks/trust_check.py --tasks Pendulum-v1 window-close --seeds 5 [--seed 0]
-      [--kinds library flip random] [--trust-episodes 3] [--trust-margin 1.0] [--out DIR]
+      [--kinds library flip random] [--budget 30000] [--out DIR] [any `qshaping train` option]
 """
 
 from __future__ import annotations
@@ -25,9 +25,10 @@ from pathlib import Path
 
 import torch
 
-from qshaping.cli import TRAIN_SHAPING_DEFAULTS
-from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config
-from qshaping.methods import open_run, store_program
+from qshaping.algorithm import QShaping
+from qshaping.methods import open_run
+from qshaping.options import add_run_options, config_from_args
+from qshaping.program import store_program
 from qshaping.tasks import get_task
 from unbiasedness import heuristic_program, heuristic_spec  # the script's folder is on sys.path
 
@@ -35,39 +36,36 @@ from unbiasedness import heuristic_program, heuristic_spec  # the script's folde
 def verdicts(task_id: str, kind: str, args: argparse.Namespace, run_dir: Path) -> list[dict]:
     """Train one population until every member has a trust verdict; returns the ``trust`` events."""
     task = get_task(task_id)
-    shaping = ShapingConfig(**{**task.shaping_defaults, "heuristic": heuristic_spec(kind),
-                               "trust_episodes": args.trust_episodes, "trust_margin": args.trust_margin})
-    limit = min(shaping.at) + shaping.actor_hold
-    cfg = RunConfig(task=task_id, method="qshaping", steps=args.budget, seed=args.seed, population=args.seeds,
-                    td3=TD3Config(learning_starts=min(shaping.at)), eval=EvalConfig(every=args.eval_every),
-                    shaping=shaping)
+    over = dict(task=task_id, method="qshaping", steps=args.budget, population=args.seeds, no_selection=True,
+                **{"shaping.heuristic": heuristic_spec(kind)})
+    first = min(config_from_args(args, **over).shaping.at)
+    cfg = config_from_args(args, **over, **{"td3.learning_starts": getattr(args, "td3.learning_starts") or first})
+    limit = first + cfg.shaping.actor_hold
     if run_dir.exists():
         shutil.rmtree(run_dir)  # a verdict run is cheap and never reused half-done
     tr = open_run(cfg, run_dir)
     store_program(run_dir, heuristic_program(task, kind))
-    while len(tr.state.get("trust", {}).get("verdict", {})) < args.seeds and tr.t < limit:
+    qs = next(h for h in tr.hooks if isinstance(h, QShaping))
+    while len(qs.state.trusted) < args.seeds and tr.t < limit:
         tr.train(until=tr.t + 250)
-    return [e for e in tr.state.get("event_log", []) if e["event"] == "trust"]
+    return [e for e in tr.event_log if e["event"] == "trust"]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_run_options(ap, exclude=("task", "method", "population", "steps"))
     ap.add_argument("--tasks", nargs="+", default=["Pendulum-v1"])
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--kinds", nargs="+", default=["library", "flip", "random"])
-    ap.add_argument("--trust-episodes", type=int, default=TRAIN_SHAPING_DEFAULTS["trust_episodes"])
-    ap.add_argument("--trust-margin", type=float, default=ShapingConfig().trust_margin)
     ap.add_argument("--budget", type=int, default=30_000,
                     help="the runs' step budget (sets the replay capacity, as in the full runs)")
-    ap.add_argument("--eval-every", type=int, default=5_000, help="as in the full runs (eval seeds, not verdicts)")
     ap.add_argument("--out", default="benchmarks/results/trust-check")
     args = ap.parse_args()
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"trust check: trust_episodes={args.trust_episodes} margin={args.trust_margin} K={args.seeds} "
-          f"seeds from {args.seed}, budget {args.budget}", flush=True)
+    print(f"trust check: K={args.seeds} seeds from {args.seed or 0}, budget {args.budget}; options given: "
+          f"{ {k: v for k, v in vars(args).items() if '.' in k and v is not None} }", flush=True)
     summary = {}
     for task_id in args.tasks:
         for kind in args.kinds:

@@ -20,9 +20,11 @@ At the end of the budget it prints each method's final evaluation return (mean +
 a verdict per corruption: Q-shaping-with-corrupt should not be significantly below TD3 (Welch test, one-sided,
 p >= alpha), reward-shaping-with-corrupt should be (p < alpha).
 
-Usage (each method's run in its own resumable folder under --out; finished runs are reused):
+Every option of ``qshaping train`` is a flag here, with the same defaults (the task's recipe: ``qshaping
+options``), for every method alike; TD3's learning starts at the first shaping step unless --learning-starts
+says otherwise. Usage (each method's run in its own resumable folder under --out; finished runs are reused):
   python benchmarks/unbiasedness.py --task Pendulum-v1 --steps 20000 --seeds 2 [--methods td3 qs-flip rs-flip]
-      [--rs-weight 1.0] [--shape-at 5000] [--hidden 256 256] [--n-step N] [--policy-delay K] [--out DIR]
+      [--rs-weight 1.0] [--out DIR] [any `qshaping train` option]
 """
 
 from __future__ import annotations
@@ -40,22 +42,22 @@ import numpy as np
 import torch
 from scipy import stats
 
-from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config, load_config
+from qshaping.config import RunConfig, TD3Config, load_config
 from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.heuristics.library import load_library_program
 from qshaping.heuristics.providers.corrupt import corrupt_program, parse_corruption
 from qshaping.heuristics.sandbox import run_heuristic
-from qshaping.methods import events_for, open_run, store_program, visited_states
+from qshaping.methods import hooks_for, open_run
+from qshaping.options import add_run_options, config_from_args
+from qshaping.program import store_program, visited_states
 from qshaping.reward_shaping import RewardShapingSpec, create_reward_shaped_run, resume_reward_shaped_run
 from qshaping.reward_shaping.heuristic_reward import SHAPED_SUFFIX
 from qshaping.run import Trainer, read_metrics, run_complete
 from qshaping.tasks import Task, get_task
-from shaping_flags import (add_anchor_and_trust_flags, add_backbone_flags, anchor_and_trust_fields,
-                           backbone_fields)
 
 ALL_METHODS = ("td3", "qs-library", "qs-flip", "qs-random", "rs-flip", "rs-random", "rs-library")
 DEFAULT_METHODS = ALL_METHODS[:-1]
-SHAPING_NAME = "shaping0"  # the name methods.shaping_event gives the first (only) shaping phase
+SHAPING_NAME = "shaping0"  # the name algorithm.QShaping gives the first shaping phase
 
 
 def heuristic_spec(kind: str) -> str:
@@ -74,15 +76,15 @@ def heuristic_program(task: Task, kind: str) -> str:
 
 
 def base_config(args: argparse.Namespace, method: str, kind: Optional[str]) -> RunConfig:
-    """The run config every method shares; Q-shaping adds one shaping phase at ``--shape-at``."""
-    qs = method.startswith("qs-")
-    shaping = ShapingConfig(heuristic=heuristic_spec(kind), at=tuple(args.shape_at), q_shaping=not args.no_q_shaping,
-                            **anchor_and_trust_fields(args)) if qs else None
-    return RunConfig(task=args.task, method="qshaping" if qs else "td3", steps=args.steps, seed=args.seed,
-                     population=args.seeds,
-                     td3=TD3Config(hidden=tuple(args.hidden), learning_starts=args.shape_at[0],
-                                   **backbone_fields(args)),
-                     eval=EvalConfig(every=args.eval_every, episodes=args.eval_episodes), shaping=shaping)
+    """The run config every method shares (K members, no selection, learning from the first shaping step);
+    Q-shaping adds its phases with the ``kind`` program."""
+    qs = config_from_args(args, method="qshaping", population=args.seeds, no_selection=True,
+                          **{"shaping.heuristic": heuristic_spec(kind or "library")})
+    starts = getattr(args, "td3.learning_starts") or qs.shaping.at[0]
+    cfg = config_from_args(args, method="qshaping" if method.startswith("qs-") else "td3", population=args.seeds,
+                           no_selection=True, **{"shaping.heuristic": heuristic_spec(kind or "library"),
+                                                 "td3.learning_starts": starts})
+    return cfg
 
 
 def reward_shaping_set(cfg: RunConfig, task: Task, code: str, n_states: int) -> HeuristicSet:
@@ -120,13 +122,13 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
         return run_dir
     if family == "rs":
         if (run_dir / "config.json").exists():
-            tr = resume_reward_shaped_run(run_dir, events_for)
+            tr = resume_reward_shaped_run(run_dir, hooks_for)
         else:
             code = heuristic_program(task, kind)
-            hs = reward_shaping_set(cfg, task, code, ShapingConfig().n_states)
+            hs = reward_shaping_set(cfg, task, code, base_config(args, "qs-" + kind, kind).shaping.n_states)
             spec = RewardShapingSpec(base_task=task.id, weight=args.rs_weight, gamma=cfg.td3.gamma,
                                      source=heuristic_spec(kind))
-            tr = create_reward_shaped_run(cfg, run_dir, spec, hs, events_for(cfg), program=code)
+            tr = create_reward_shaped_run(cfg, run_dir, spec, hs, hooks_for(cfg), program=code)
     else:
         tr = open_run(cfg, run_dir)
         if family == "qs" and tr.t == 0:  # the (corrupted) library program; no provider involved
@@ -196,18 +198,8 @@ def verdicts(finals: dict[str, np.ndarray], alpha: float) -> tuple[list[str], Op
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--task", default="Pendulum-v1")
-    ap.add_argument("--steps", type=int, default=20_000)
+    add_run_options(ap, exclude=("method", "population"))
     ap.add_argument("--seeds", type=int, default=2, help="members (= single runs) per method")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
-    ap.add_argument("--shape-at", type=int, nargs="+", default=[5_000],
-                    help="Q-shaping steps (the first = TD3 learning_starts; reward shaping uses the first)")
-    ap.add_argument("--no-q-shaping", action="store_true", help="Q-shaping without Eq. 1 (as on MetaWorld)")
-    ap.add_argument("--eval-every", type=int, default=2_500)
-    ap.add_argument("--eval-episodes", type=int, default=10)
-    add_anchor_and_trust_flags(ap)
-    add_backbone_flags(ap)
     ap.add_argument("--rs-weight", type=float, default=1.0, help="reward-shaping bonus weight")
     ap.add_argument("--last", type=int, default=1, help="final return = mean of each seed's last N evaluations")
     ap.add_argument("--alpha", type=float, default=0.05)
@@ -219,13 +211,12 @@ def main() -> None:
     if args.pool:
         return pool([Path(d) for d in args.pool], args.alpha)
     torch.set_num_threads(1)
-    out = Path(args.out or f"benchmarks/results/unbiased-{args.task}")
+    ref = base_config(args, "qs-library", "library")
+    out = Path(args.out or f"benchmarks/results/unbiased-{ref.task}")
     out.mkdir(parents=True, exist_ok=True)
-    print(f"{args.task}: {args.steps} steps, {args.seeds} seeds from {args.seed}, hidden {args.hidden}, shaping at "
-          f"{args.shape_at}, reward-shaping weight {args.rs_weight}, anneal_gate {args.anneal_gate}, "
-          f"q_shaping {not args.no_q_shaping}, "
-          f"anneal_q_balance {args.anneal_q_balance}, trust_episodes {args.trust_episodes} "
-          f"trust_margin {args.trust_margin}; methods {' '.join(args.methods)}", flush=True)
+    print(f"{ref.task}: {ref.steps} steps, {args.seeds} seeds from {ref.seed}, reward-shaping weight "
+          f"{args.rs_weight}; methods {' '.join(args.methods)}; td3 {json.dumps(dataclasses.asdict(ref.td3))}; "
+          f"shaping {json.dumps(dataclasses.asdict(ref.shaping))}", flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     finals = {m: final_returns(d, args.last) for m, d in dirs.items()}
 

@@ -20,10 +20,11 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
 def load_benchmark(name: str):
-    """The script ``benchmarks/<name>.py`` as a module (its folder on sys.path while it loads, for its siblings)."""
+    """The script ``benchmarks/<name>.py`` as a module (``benchmarks/`` on sys.path while it loads, for the
+    scripts' shared modules); ``name`` may name a subfolder (``diagnostics/replay_segments``)."""
     sys.path.insert(0, str(BENCHMARKS))
     try:
-        spec = importlib.util.spec_from_file_location(f"{name}_under_test", BENCHMARKS / f"{name}.py")
+        spec = importlib.util.spec_from_file_location(f"{name.replace('/', '_')}_under_test", BENCHMARKS / f"{name}.py")
         mod = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(mod)
         return mod

@@ -19,7 +19,7 @@ def _checkpoint(run, rewards: torch.Tensor, obs: torch.Tensor, pos: int = 0, cap
 
 
 def test_stretches_are_read_in_step_order_with_the_distance_between_slices(tmp_path):
-    rs = load_benchmark("replay_segments")
+    rs = load_benchmark("diagnostics/replay_segments")
     rewards = torch.stack([torch.arange(6.0), 10 * torch.arange(6.0)])  # member 1 earns 10x member 0
     obs = torch.zeros(2, 6, 4)
     obs[..., 2] = 3.0  # slice 0:2 is at the origin, slice 2:4 at (3, 4): distance 5
@@ -33,7 +33,7 @@ def test_stretches_are_read_in_step_order_with_the_distance_between_slices(tmp_p
 
 
 def test_a_wrapped_buffer_is_refused(tmp_path):
-    rs = load_benchmark("replay_segments")
+    rs = load_benchmark("diagnostics/replay_segments")
     _checkpoint(tmp_path / "run", torch.zeros(1, 4), torch.zeros(1, 4, 2), pos=1)
     with pytest.raises(SystemExit, match="wrapped"):
         rs.load_replay(tmp_path / "run")

@@ -13,7 +13,7 @@ from qshaping.reward_shaping import RewardShapingSpec, write_reward_shaping
 
 
 def _rs_preference():
-    return load_benchmark("rs_preference")
+    return load_benchmark("diagnostics/rs_preference")
 
 
 def _set(states, good_a, bad_a, q=50.0) -> HeuristicSet:

@@ -60,3 +60,14 @@ def test_demo_compares_qshaping_with_td3_and_writes_a_png(capsys, tmp_path):
     png = tmp_path / "learning_curves.png"
     assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "qshaping" / "heuristic" / "program.py").exists()
+
+
+def test_docs_options_page_is_the_generated_table():
+    """docs/options.md lists every option with its default and recipe: regenerate it when a field changes
+    (`qshaping options --markdown > docs/options.md`)."""
+    from pathlib import Path
+
+    from qshaping.options import options_table
+
+    page = Path(__file__).resolve().parents[1] / "docs" / "options.md"
+    assert page.read_text() == options_table(markdown=True)

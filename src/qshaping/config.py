@@ -184,7 +184,7 @@ class RunConfig:
     """One run: a task, a method, a population, a budget of per-agent env steps, and one master seed."""
 
     task: str = opt("Pendulum-v1", "task id (`qshaping tasks`), or gym:ID for any Gymnasium Box task")
-    method: str = opt("td3", "td3 | ddpg | qshaping")
+    method: str = opt("td3", "the method: td3, ddpg or qshaping")
     steps: int = opt(20_000, "per-agent env steps (default: the task's budget)")
     seed: int = opt(0, "master seed; member p draws every stream from seed + p")
     population: int = opt(1, "members (default: 20 for qshaping, else 1)")

@@ -33,7 +33,6 @@ import gymnasium as gym
 import numpy as np
 
 from qshaping.tasks.base import Task, TaskError
-from qshaping.tasks.registry import register
 from qshaping.tasks.wrappers import Float32BoxEnv, class_source, fmt_num, fmt_range, package_dir, q_scale_from
 
 GENERIC_DEFAULT_STEPS = 50_000
@@ -555,7 +554,7 @@ def generic_gym_task(gym_id: str) -> Task:
 
 
 # ----------------------------------------------------------------------------------------------- registration
-for _task_id, _factory in (
+TASKS: dict[str, Callable[[], Task]] = dict((
     ("Pendulum-v1", _pendulum),
     ("MountainCarContinuous-v0", _mountain_car),
     ("InvertedPendulum-v5", _inverted_pendulum),
@@ -564,6 +563,5 @@ for _task_id, _factory in (
     ("Walker2d-v5", _walker2d),
     ("HalfCheetah-v5", _half_cheetah),
     ("Humanoid-v5", _humanoid),
-):
-    register(_task_id, _factory)
-del _task_id, _factory
+))
+"""This suite's tasks, in the registry's order (``qshaping.tasks.registry`` reads it)."""

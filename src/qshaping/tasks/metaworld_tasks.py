@@ -33,12 +33,12 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Callable
 
 import gymnasium as gym
 import numpy as np
 
 from qshaping.tasks.base import Task
-from qshaping.tasks.registry import register
 from qshaping.tasks.wrappers import Float32BoxEnv, q_scale_from, read_package_files
 
 GOAL_SEED = 0
@@ -288,6 +288,5 @@ def _task(spec: _Spec) -> Task:
 CONFIG_FILES: dict[str, tuple[str, str]] = {s.task_id: (s.env_file, s.xml_file) for s in _SPECS}
 """Task id -> (env source file under ``metaworld/envs``, XML under ``metaworld/assets/sawyer_xyz``)."""
 
-for _spec in _SPECS:
-    register(_spec.task_id, functools.partial(_task, _spec))
-del _spec
+TASKS: dict[str, Callable[[], Task]] = {s.task_id: functools.partial(_task, s) for s in _SPECS}
+"""This suite's tasks, in the registry's order (``qshaping.tasks.registry`` reads it)."""

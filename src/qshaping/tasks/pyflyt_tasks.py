@@ -31,12 +31,11 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Optional
+from typing import Callable, Optional
 
 import gymnasium as gym
 
 from qshaping.tasks.base import Task
-from qshaping.tasks.registry import register
 from qshaping.tasks.wrappers import Float32BoxEnv, fmt_range, q_scale_from, read_package_files
 
 QUADX_RATE_LIMIT = math.pi
@@ -253,10 +252,9 @@ def _fixedwing_waypoints() -> Task:
     )
 
 
-for _task_id, _factory in (
+TASKS: dict[str, Callable[[], Task]] = dict((
     ("QuadX-Hover-v4", _hover),
     ("QuadX-Waypoints-v4", _quadx_waypoints),
     ("Fixedwing-Waypoints-v3", _fixedwing_waypoints),
-):
-    register(_task_id, _factory)
-del _task_id, _factory
+))
+"""This suite's tasks, in the registry's order (``qshaping.tasks.registry`` reads it)."""

@@ -1,18 +1,22 @@
 """The task registry: task id -> :class:`~qshaping.tasks.base.Task`.
 
-Suites register their tasks at import (``gymnasium_tasks``, ``metaworld_tasks``, ``pyflyt_tasks``). Any other
-Gymnasium id with Box spaces works as ``gym:ID`` with a generic description.
+The suites are a literal table (:data:`SUITES`): each suite module lists its tasks in ``TASKS`` and imports
+nothing from here, so the registry imports the suites and never the other way round. :func:`register` adds
+tasks of your own. Any other Gymnasium id with Box spaces works as ``gym:ID`` with a generic description.
 """
 
 from __future__ import annotations
 
 import difflib
+import importlib
 from typing import Callable
 
 from qshaping.tasks.base import Task, TaskError
 
+SUITES = ("qshaping.tasks.gymnasium_tasks", "qshaping.tasks.metaworld_tasks", "qshaping.tasks.pyflyt_tasks")
 _REGISTRY: dict[str, Callable[[], Task]] = {}
 _CACHE: dict[str, Task] = {}
+_loaded = False
 
 
 def register(task_id: str, factory: Callable[[], Task]) -> None:
@@ -23,8 +27,14 @@ def register(task_id: str, factory: Callable[[], Task]) -> None:
 
 
 def _load_suites() -> None:
-    # Imported for their side effect: each suite module calls register() for its tasks.
-    from qshaping.tasks import gymnasium_tasks, metaworld_tasks, pyflyt_tasks  # noqa: F401
+    """Import every suite of :data:`SUITES` once (at the first lookup) and register its ``TASKS``."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for module in SUITES:
+        for task_id, factory in importlib.import_module(module).TASKS.items():
+            register(task_id, factory)
 
 
 def task_ids() -> list[str]:

@@ -10,7 +10,7 @@ For one task:
   4. ``--rounds R``: R DAgger rounds: roll the shaped actor out, label the states it visited with the program,
      add them to the set, shape again, evaluate.
 
-Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/imitation_drift.py --task door-close --rounds 4``
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/diagnostics/imitation_drift.py --task door-close --rounds 4``
 (~2 minutes). The online controller calls OUR OWN library file in this process, as
 ``benchmarks/library_heuristics.py`` does; labelling goes through the sandbox like every heuristic program.
 """
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/, for library_heuristics
 
 from library_heuristics import load_module  # noqa: E402
 

@@ -15,7 +15,7 @@ ones (it pushes TD3 away from them); a random set, whose actions carry no prefer
 nothing: seconds.
 
 Usage:
-  python benchmarks/rs_preference.py DIR [DIR ...] [--actions 32] [--seed 0]
+  python benchmarks/diagnostics/rs_preference.py DIR [DIR ...] [--actions 32] [--seed 0]
 """
 
 from __future__ import annotations

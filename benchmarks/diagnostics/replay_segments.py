@@ -6,7 +6,7 @@ transitions in step order from step 0 (a budget no larger than the replay capaci
 transition of per-agent step t + 1.
 
 Usage:
-  python benchmarks/replay_segments.py RUN_DIR [RUN_DIR ...] --cuts 0 5000 6500 10000 15000 [--dist 0:3 4:7]
+  python benchmarks/diagnostics/replay_segments.py RUN_DIR [RUN_DIR ...] --cuts 0 5000 6500 10000 15000 [--dist 0:3 4:7]
   (MetaWorld: observation 0:3 is the hand, 4:7 the first object, e.g. door-close's handle)
 """
 

@@ -1,7 +1,7 @@
 """What happens when the actor is released after the hold? Probes from one run's release checkpoint.
 
 Trains (or reuses) a Q-shaping run up to the end of its last hold (re-shaping schedule, no Eq. 1 by
-default: the best MetaWorld setting in docs/benchmarks.md), then, each from a fresh copy of that checkpoint:
+default: as in MetaWorld's recipe; notebook/research-log.md has its measurements), then, each from a fresh copy of that checkpoint:
 
 - ``level``: the critic's Q(s0, mu(s0)) at the eval start states against the policy's discounted return there
   (one deterministic episode per start state);
@@ -13,9 +13,9 @@ default: the best MetaWorld setting in docs/benchmarks.md), then, each from a fr
   critic's level before DPG resumes.
 
 Usage:
-  python benchmarks/release_probe.py --task window-close --seed 0 [--out DIR] [--after 7500]
+  python benchmarks/diagnostics/release_probe.py --task window-close --seed 0 [--out DIR] [--after 7500]
       [--frozen-steps 100 300 1250] [--lr-scales 1 0.1] [--calibrate 2000]
-      [--window-n-step N] [--window-policy-delay K]
+(its --window-n-step / --window-policy-delay runs in the research log need commit c624aeb)
 Episodes must have a fixed length (``--episode-length``, 500 on MetaWorld) for the return calibration.
 """
 
@@ -31,9 +31,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from qshaping.algorithm import QShaping
 from qshaping.config import EvalConfig, RunConfig, ShapingConfig, TD3Config
 from qshaping.heuristics.library import library_path
-from qshaping.methods import events_for, open_run, store_program
+from qshaping.methods import hooks_for, open_run
+from qshaping.program import store_program
 from qshaping.run import Trainer
 
 
@@ -44,7 +46,7 @@ def release_checkpoint(args: argparse.Namespace) -> Path:
     run has (``train(until=...)`` stops at the release)."""
     release = max(args.shape_at) + args.actor_hold
     sc = ShapingConfig(at=tuple(args.shape_at), q_shaping=args.q_shaping, actor_hold=args.actor_hold,
-                       window_n_step=args.window_n_step, window_policy_delay=args.window_policy_delay)
+                       trust_episodes=0)  # as when the research log ran it
     cfg = RunConfig(task=args.task, method="qshaping", steps=release + args.after, seed=args.seed, population=1,
                     td3=TD3Config(), eval=EvalConfig(every=5_000, episodes=args.eval_episodes), shaping=sc)
     out = Path(args.out or f"benchmarks/results/release-probe-{args.task}-{args.seed}") / "run"
@@ -65,7 +67,7 @@ def fresh(run: Path, scratch: Path) -> Trainer:
     """The run resumed from a private copy of its folder (probes never touch the run itself)."""
     d = Path(tempfile.mkdtemp(dir=scratch))
     shutil.copytree(run, d / "run")
-    return Trainer.resume(d / "run", events_for)
+    return Trainer.resume(d / "run", hooks_for)
 
 
 def evaluate(tr: Trainer) -> str:
@@ -97,12 +99,13 @@ def level(tr: Trainer, n: int, ep_len: int) -> tuple[float, float]:
 
 def frozen_critic(tr: Trainer, steps: int) -> None:
     """``steps`` actor updates (DPG + the run's annealed term) against a critic that does not move."""
-    ag, annealer = tr.agent, tr.annealer()
+    qs = next(h for h in tr.hooks if isinstance(h, QShaping))
+    ag, annealer = tr.agent, qs._annealed_eq2(tr)
     for _ in range(steps):
         batch = tr.buffer.sample(tr.cfg.td3.batch_size, tr.rng_buffer)
         loss = ag.actor_loss(batch["obs"])
         if annealer is not None:
-            _, extra = annealer.extras(tr.t, tr.rng_buffer)
+            extra = annealer.actor_extra(tr.t, tr.rng_buffer)
             if extra is not None:
                 loss = loss + extra()
         ag.actor_opt.zero_grad(set_to_none=True)
@@ -162,10 +165,6 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--shape-at", type=int, nargs="+", default=[5_000, 7_500, 10_000, 12_500])
     ap.add_argument("--actor-hold", type=int, default=ShapingConfig().actor_hold)
-    ap.add_argument("--window-n-step", type=int, default=ShapingConfig().window_n_step,
-                    help="n-step TD targets in the post-shaping window (0: TD3's one-step)")
-    ap.add_argument("--window-policy-delay", type=int, default=ShapingConfig().window_policy_delay,
-                    help="policy delay in the post-shaping window after the hold (0: TD3's)")
     ap.add_argument("--q-shaping", action="store_true", help="keep Eq. 1 (default: off, as in the best MetaWorld runs)")
     ap.add_argument("--eval-episodes", type=int, default=10)
     ap.add_argument("--episode-length", type=int, default=500)
