@@ -2,19 +2,19 @@
 
 from __future__ import annotations
 
-from qshaping.config import ShapingConfig
 from qshaping.heuristics.library import library_path
 from qshaping.heuristics.providers.base import Generation, Provider
 from qshaping.verify import refine, verify
 
-FAST = dict(explore_steps=1000, episodes=3, hidden=(64, 64),
-            shaping=ShapingConfig(q_steps=400, policy_steps=400, n_states=500))
+FAST = dict(explore_steps=1000, episodes=3, hidden=(64, 64), shaping={"q_steps": 400, "policy_steps": 400,
+                                                                     "n_states": 500})
 
 
-def test_verify_sees_the_library_heuristic_help_at_once():
+def test_verify_sees_the_library_heuristic_help_at_once_and_the_trust_check_keeps_it():
     code = library_path("MountainCarContinuous-v0").read_text()
     v = verify("MountainCarContinuous-v0", code, **FAST)
     assert v.helps and v.after_return > 50 > v.before_return, v.format()
+    assert v.trusted is True and "the trust check keeps it" in v.format()
 
 
 class Scripted(Provider):

@@ -3,23 +3,20 @@
 Outline, per member, with the shipped defaults (``qshaping options`` lists them; MetaWorld's recipe is in
 recipes.py). Steps marked * are ours, not the paper's (docs/DEVIATIONS.md says why):
 
-  paper, Algorithm 1                 here
-  1. explore E1 (5,000 steps)        run.Trainer.act: uniform random actions until td3.learning_starts
-  2. the LLM writes the heuristic    QShaping.prepare: once per run, before training (program.py: provider ->
-                                     sandboxed subprocess -> contract check), stored in the run folder
-  3. Q-network shaping, Eq. 1        QShaping.shaping_phase at each step of shaping.at -> shaping/phases.shape:
-                                     q_steps of TD + Eq. 1 on the program's (s, a, Q) triples*
-     policy-network shaping, Eq. 2   ... then policy_steps of Eq. 2 (push-away clipped*); targets synced*
-  *  hold                            QShaping.update_control: the next actor_hold TD updates move the critics
-                                     only, so they learn the shaped policy's value before DPG resumes
-  *  anneal                          QShaping.update_control: then Eq. 2 stays in the actor loss, weight 1 -> 0
-                                     over anneal_steps (on MetaWorld balanced, and gated on the return)
-  *  trust check                     QShaping.after_step: after trust_episodes episodes under the held, shaped
-                                     actor, a member that does not beat its random-action episodes is no longer
-                                     shaped and gets its pre-shaping actor (and a fresh Adam) back
-  4. explore E2 (to 15,000)          the plain TD3 loop
-  5. keep the better half            Selection at selection.at (success rate first, then return)
-  6. train on                        agents/td3.py PopulationTD3.update: plain TD3, nothing of the heuristic
+  paper, Algorithm 1               here
+  1. explore E1 (5,000 steps)      run.Trainer.act: uniform random actions until td3.learning_starts
+  2. the LLM writes the heuristic  QShaping.prepare: once per run, before training (program.py: provider ->
+                                   sandboxed subprocess -> contract check), stored in the run folder
+  3. Q-network shaping, Eq. 1      QShaping.shaping_phase at each step of shaping.at -> shaping/phases.shape:
+     policy-network shaping, Eq. 2   q_steps of TD + Eq. 1*, then policy_steps of Eq. 2 (push-away clipped*)
+  *  hold                          QShaping.update_control: the next actor_hold TD updates move the critics only
+  *  anneal                        ... then Eq. 2 stays in the actor loss, weight 1 -> 0 over anneal_steps
+  *  trust check                   QShaping.after_step: after trust_episodes episodes under the held, shaped
+                                   actor, a member that does not beat its random-action episodes is no longer
+                                   shaped and gets its pre-shaping actor (and a fresh Adam) back
+  4. explore E2 (to 15,000)        the plain TD3 loop
+  5. keep the better half          Selection at selection.at (success rate first, then return)
+  6. train on                      agents/td3.py PopulationTD3.update: plain TD3, nothing of the heuristic
 
 So at step 5,001 with the defaults: every member has been shaped at 5,000 (Eq. 1, then Eq. 2); it acts with its
 shaped actor plus exploration noise; its TD update moves the critics and all targets, not the actor (held until
@@ -109,7 +106,6 @@ class QShaping(Hook):
     # -- the hold and the anneal: what the next TD update may do ------------------------------------------
     def since_shaping(self, tr: Trainer) -> Optional[int]:
         return None if self.state.start is None else tr.t - self.state.start
-
     def actor_held(self, tr: Trainer) -> bool:
         """True for the first ``actor_hold`` updates after a shaping phase (critics learn, actors wait)."""
         since = self.since_shaping(tr)
@@ -156,8 +152,8 @@ class QShaping(Hook):
             self._trust_check(tr, finished)
 
     def _advance_gate(self, tr: Trainer, finished: Sequence[tuple[int, float, int]]) -> None:
-        """The anneal clock advances while a member's recent return (last 3 episodes) is at least ``anneal_gate``
-        of its return during the hold (ref - (1 - gate) |ref|), and runs back (not below the hold's end) while not."""
+        """A member's anneal clock runs on while its recent return (last 3 episodes) is >= ``anneal_gate`` of its
+        hold return (ref - (1 - gate) |ref|), and back (not below the hold's end) while it is not."""
         sc, st, since = self.cfg, self.state, self.since_shaping(tr)
         if since is None:
             return

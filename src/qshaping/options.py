@@ -75,7 +75,7 @@ def _add(group: argparse._ArgumentGroup, section: Optional[str], f: dataclasses.
     base = f.type if origin is None else next(a for a in typing.get_args(f.type) if a is not type(None))
     if f.name == "method":
         kw["choices"] = RunConfig.METHODS
-    group.add_argument(flag_name(section, f), type=base, **kw)
+    group.add_argument(flag_name(section, f), type=base, metavar=f.name.upper(), **kw)
 
 
 def add_run_options(p: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -> None:

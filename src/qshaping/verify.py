@@ -77,11 +77,12 @@ def verify(task: str, code: str, *, explore_steps: int = 2_000, episodes: int = 
     """Shape a fresh agent with the program ``code`` after ``explore_steps`` random steps; compare returns.
 
     The shaping configuration is the task's recipe under ``shaping`` (one phase, at ``explore_steps``)."""
-    trust_cap = (dict(shaping).get("trust_episodes", 3) + 1) * get_task(task).max_episode_steps
-    cfg = default_config(task, "qshaping", steps=explore_steps + trust_cap, seed=seed, population=1,
+    cfg = default_config(task, "qshaping", steps=explore_steps, seed=seed, population=1,
                          td3={"hidden": tuple(hidden), "learning_starts": explore_steps},
                          eval={"every": explore_steps, "episodes": episodes},
                          shaping={**dict(shaping), "at": (explore_steps,)})
+    trust_cap = (cfg.shaping.trust_episodes + 1) * get_task(task).max_episode_steps  # room for the verdict
+    cfg = dataclasses.replace(cfg, steps=explore_steps + trust_cap)
     qs = QShaping(cfg.shaping)
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer.create(cfg, Path(run_dir) if run_dir else Path(tmp) / "verify", [qs])
