@@ -544,3 +544,29 @@ def test_local_smollm2_provider(tmp_path):
     with LocalLlamaProvider(max_tokens=24, cache_dir=tmp_path / "cache") as again:
         cached = again.generate(tiny)[0]
         assert cached.cached and cached.reply == gen.reply and not again.running
+
+
+def test_the_cache_tells_two_servers_that_serve_one_model_name_apart(prompt, tmp_path):
+    """The endpoint is part of the cache key: a second server is asked, not answered from the first's replies;
+    an entry written before the endpoint was a key field is still read for its own endpoint only."""
+    from qshaping.heuristics.providers.cache import ResponseCache, cache_key, key_fields
+
+    a, b = FakeLLM(), FakeLLM()
+    try:
+        a.replies, b.replies = [reply_with(GOOD_CODE)], [reply_with(BROKEN_CODE)]
+        cache = tmp_path / "cache"
+        with openai_provider(a, cache) as pa, openai_provider(b, cache) as pb:
+            ga, gb = pa.generate(prompt)[0], pb.generate(prompt)[0]
+        assert (len(a.requests), len(b.requests)) == (1, 1) and ga.code != gb.code and not gb.cached
+        with openai_provider(b, cache) as pb:
+            assert pb.generate(prompt)[0].cached and len(b.requests) == 1
+        # a legacy entry (no endpoint in its key) written by a request to server b
+        old = tmp_path / "old"
+        legacy = key_fields(prompt.sha256, "test-model", 0, 0.7)
+        ResponseCache(old).put(cache_key(legacy), legacy, {"base_url": b.url + "/"}, reply_with(BROKEN_CODE), {})
+        with openai_provider(b, old) as pb, openai_provider(a, old) as pa:
+            assert pb.generate(prompt)[0].cached and len(b.requests) == 1  # read: its own endpoint
+            assert not pa.generate(prompt)[0].cached and len(a.requests) == 2  # another endpoint: asked
+    finally:
+        a.stop()
+        b.stop()

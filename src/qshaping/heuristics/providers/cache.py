@@ -1,8 +1,10 @@
 """A response cache of plain JSON files: a rerun hits it and needs no network; a user can inspect and ship it.
 
 Layout: ``<cache_dir>/<key>.json``, one file per sample, where ``<key>`` is the SHA-256 of the canonical JSON of
-the *key fields*: ``prompt_sha256``, ``model``, ``index`` (sample index), ``temperature`` and ``feedback`` (the
-conversation after the prompt, empty for a first answer). Each file holds::
+the *key fields*: ``prompt_sha256``, ``model``, ``index`` (sample index), ``temperature``, ``feedback`` (the
+conversation after the prompt, empty for a first answer) and ``endpoint`` (the server's URL: two servers can
+serve different models under one name). Entries written before the endpoint was part of the key are still
+read, by their old key, where the endpoint their request recorded is the one asked. Each file holds::
 
     {"version": 1, "key": ..., "key_fields": {...}, "request": {"messages": [...], "model": ..., ...},
      "reply": "<the model's message text>", "usage": {"prompt_tokens": ..., ...}, "created": "<ISO time>",
@@ -37,16 +39,27 @@ def default_cache_dir() -> Path:
     return base / "qshaping" / "llm"
 
 
+def normalise_endpoint(url: str) -> str:
+    """An endpoint URL as the cache compares it (no trailing slash)."""
+    return str(url).rstrip("/")
+
+
 def key_fields(prompt_sha256: str, model: str, index: int, temperature: float,
-               feedback: Optional[Sequence[Mapping[str, str]]] = None) -> dict[str, Any]:
-    """The fields a cache key is made of, normalised (temperature as float, feedback as role/content pairs)."""
-    return {
+               feedback: Optional[Sequence[Mapping[str, str]]] = None,
+               endpoint: Optional[str] = None) -> dict[str, Any]:
+    """The fields a cache key is made of, normalised (temperature as float, feedback as role/content pairs).
+
+    ``endpoint`` None gives the key of entries written before the endpoint was a key field."""
+    fields = {
         "prompt_sha256": prompt_sha256,
         "model": model,
         "index": int(index),
         "temperature": float(temperature),
         "feedback": [{"role": str(m["role"]), "content": str(m["content"])} for m in (feedback or ())],
     }
+    if endpoint is not None:
+        fields["endpoint"] = normalise_endpoint(endpoint)
+    return fields
 
 
 def cache_key(fields: Mapping[str, Any]) -> str:
@@ -93,4 +106,4 @@ class ResponseCache:
         return path
 
 
-__all__ = ["CACHE_VERSION", "ResponseCache", "atomic_write_text", "cache_key", "default_cache_dir", "key_fields"]
+__all__ = ["CACHE_VERSION", "ResponseCache", "cache_key", "default_cache_dir", "key_fields", "normalise_endpoint"]

@@ -30,7 +30,7 @@ from urllib.parse import urlparse
 from qshaping.heuristics.prompt import Message, Prompt
 from qshaping.heuristics.providers.base import (ZERO_USAGE, Generation, Provider, ProviderError, check_n,
                                                  code_from_reply, usage_dict)
-from qshaping.heuristics.providers.cache import ResponseCache, cache_key, key_fields
+from qshaping.heuristics.providers.cache import ResponseCache, cache_key, key_fields, normalise_endpoint
 
 DEFAULT_MODEL = "gpt-4o-mini"
 DEFAULT_TEMPERATURE = 0.7
@@ -239,11 +239,11 @@ class OpenAIProvider(Provider):
         check_n(n, first_index)
         messages = prompt.messages(feedback)
         indices = list(range(first_index, first_index + n))
-        fields = {i: key_fields(prompt.sha256, self.model, i, self.temperature, feedback) for i in indices}
+        fields = {i: key_fields(prompt.sha256, self.model, i, self.temperature, feedback, self.url) for i in indices}
         keys = {i: cache_key(fields[i]) for i in indices}
         out: dict[int, Generation] = {}
         for i in indices:
-            entry = self.cache.get(keys[i]) if self.cache else None
+            entry = self._cached(keys[i], key_fields(prompt.sha256, self.model, i, self.temperature, feedback))
             if entry is not None:
                 out[i] = self._generation(entry["reply"], i, attempt, usage_dict(entry.get("usage")), True,
                                           {"cache_key": keys[i], **dict(entry.get("meta") or {})})
@@ -262,6 +262,19 @@ class OpenAIProvider(Provider):
                     self.cache.put(keys[i], fields[i], request, reply.content, reply.usage, meta)
                 out[i] = self._generation(reply.content, i, attempt, reply.usage, False, meta)
         return [out[i] for i in indices]
+
+    def _cached(self, key: str, legacy_fields: dict[str, Any]) -> Optional[dict[str, Any]]:
+        """The cached entry for ``key``; else an entry under the key without the endpoint (written before the
+        endpoint was a key field) whose request went to this provider's endpoint; else None."""
+        if not self.cache:
+            return None
+        entry = self.cache.get(key)
+        if entry is None:
+            old = self.cache.get(cache_key(legacy_fields))
+            request = old.get("request") if old else None
+            if isinstance(request, dict) and normalise_endpoint(request.get("base_url", "")) == normalise_endpoint(self.url):
+                entry = old
+        return entry
 
     def _generation(self, reply: str, index: int, attempt: int, usage: dict[str, int], cached: bool,
                     meta: dict[str, Any]) -> Generation:
