@@ -8,7 +8,7 @@ evaluation of any method in the comparison (the paper uses the best baseline; on
 leaves a do-nothing optimum, e.g. MountainCarContinuous, that would make the threshold trivial).
 The evaluation at a shaping step is taken before shaping; the rows ``qshaping@after`` use the evaluation
 right after shaping at that step instead (shaping uses no env steps).
-The method ``td3-warmup`` is TD3 whose first --warmup-updates updates move the critics only
+``td3-ln`` is TD3 with LayerNorm critics. The method ``td3-warmup`` is TD3 whose first --warmup-updates updates move the critics only
 (``experimental.actor_warmup``): a control for the critic-only start that Q-shaping's hold and a dropped
 program's reset give TD3 (docs/results.md).
 
@@ -41,14 +41,15 @@ from qshaping.options import add_run_options, config_from_args
 from qshaping.program import store_program
 from qshaping.run import Trainer, run_complete
 
-METHODS = ("td3", "qshaping", "td3-warmup")
+METHODS = ("td3", "qshaping", "td3-warmup", "td3-ln")
 
 
 def method_config(method: str, args: argparse.Namespace) -> RunConfig:
     """The run config of one method: the shared options, K members (Q-shaping: P, keeping K if P > K)."""
     qs = method == "qshaping"
     P = args.population if qs else args.seeds
-    cfg = config_from_args(args, method="qshaping" if qs else "td3", population=P, no_selection=P <= args.seeds,
+    cfg = config_from_args(args, method={"td3-warmup": "td3"}.get(method, method), population=P,
+                           no_selection=P <= args.seeds,
                            **{"selection.keep": args.seeds if P > args.seeds else None})
     if method == "td3-warmup":
         cfg = dataclasses.replace(cfg, experimental=dataclasses.replace(cfg.experimental,

@@ -154,3 +154,21 @@ def test_ddpg_runs_on_the_same_backbone(tmp_path):
     assert t.agent.q2 is None and t.agent.cfg.policy_delay == 1
     t.train()
     assert [r["step"] for r in read_metrics(tmp_path / "d")] == ["200", "300"]  # every 200 and at the end
+
+
+def test_td3_ln_is_td3_with_layernorm_critics_and_trains(tmp_path):
+    """`--method td3-ln`: a named baseline, TD3 with LayerNorm critics and nothing else changed."""
+    from qshaping.methods import hooks_for
+
+    p = cli.build_parser()
+    base = ["train", "--task", "Pendulum-v1", "--steps", "300", "--hidden", "16", "16", "--learning-starts", "100"]
+    td3, ln = (cli.config_from_args(p.parse_args(base + ["--method", m])) for m in ("td3", "td3-ln"))
+    assert ln.td3.critic_layer_norm and not td3.td3.critic_layer_norm
+    assert dataclasses.replace(ln, method="td3", td3=dataclasses.replace(ln.td3, critic_layer_norm=False)) == td3
+    assert hooks_for(ln) == []
+    mw = cli.config_from_args(p.parse_args(["train", "--task", "door-close", "--method", "td3-ln"]))
+    assert (mw.td3.critic_layer_norm, mw.td3.n_step, mw.td3.policy_delay) == (True, 20, 8)  # on the recipe's backbone
+    tr = Trainer.create(dataclasses.replace(ln, eval=dataclasses.replace(ln.eval, every=150, episodes=1)),
+                        tmp_path / "ln", hooks_for(ln))
+    tr.train()
+    assert tr.agent.q1.norms is not None and tr.agent.actor.norms is None and len(read_metrics(tmp_path / "ln")) == 2

@@ -184,7 +184,7 @@ class RunConfig:
     """One run: a task, a method, a population, a budget of per-agent env steps, and one master seed."""
 
     task: str = opt("Pendulum-v1", "task id (`qshaping tasks`), or gym:ID for any Gymnasium Box task")
-    method: str = opt("td3", "the method: td3, ddpg or qshaping")
+    method: str = opt("td3", "the method: td3, td3-ln (LayerNorm critics), ddpg or qshaping")
     steps: int = opt(20_000, "per-agent env steps (default: the task's budget)")
     seed: int = opt(0, "master seed; member p draws every stream from seed + p")
     population: int = opt(1, "members (default: 20 for qshaping, else 1)")
@@ -196,7 +196,7 @@ class RunConfig:
     experimental: ExperimentalConfig = opt(help="research variants", factory=ExperimentalConfig)
     config_version: int = CONFIG_VERSION
 
-    METHODS = ("td3", "ddpg", "qshaping")
+    METHODS = ("td3", "td3-ln", "ddpg", "qshaping")
 
     def __post_init__(self) -> None:
         _require(self.config_version == CONFIG_VERSION,

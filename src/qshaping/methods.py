@@ -1,6 +1,7 @@
 """Methods: a method is the plain TD3 loop of run.py plus its hooks, rebuilt from ``config.json`` alone.
 
 - ``td3``: no hooks. ``ddpg``: the same loop on ``TD3Config.ddpg()`` (one critic, no smoothing, no delay).
+  ``td3-ln``: TD3 with LayerNorm critics (``recipes.METHOD_TD3``).
 - ``qshaping``: :class:`qshaping.algorithm.QShaping` (Algorithm 1's shaping, hold, anneal, trust check).
 - any method with ``cfg.selection``: :class:`qshaping.algorithm.Selection` (best ``keep`` of the population).
 - ``cfg.experimental``'s variants, if any (``qshaping.experimental``).

@@ -36,6 +36,8 @@ RECIPES: dict[str, Recipe] = {r.name: r for r in (
                     "anneal_gate": 0.8}),
 )}
 QSHAPING_POPULATION = 20  # Algorithm 1: 20 agents, the better half kept at SelectionConfig.at
+# Baselines that are TD3 with a changed backbone (a named method, so that reports show them on their own).
+METHOD_TD3: dict[str, Mapping[str, Any]] = {"td3-ln": {"critic_layer_norm": True}}
 
 
 def recipe_for(task: Task) -> Recipe:
@@ -58,7 +60,8 @@ def default_config(task: str, method: str = "td3", *, steps: Optional[int] = Non
     backbone = dict(recipe.td3)
     if method == "ddpg":
         backbone.pop("policy_delay", None)  # DDPG updates its actor at every step by definition
-    td3_cfg = (TD3Config.ddpg if method == "ddpg" else TD3Config)(**{**backbone, **dict(td3)})
+    td3_cfg = (TD3Config.ddpg if method == "ddpg" else TD3Config)(**{**backbone, **METHOD_TD3.get(method, {}),
+                                                                     **dict(td3)})
     qshaping = method == "qshaping"
     population = population or (QSHAPING_POPULATION if qshaping else 1)
     selection = dict(selection)
