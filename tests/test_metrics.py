@@ -36,3 +36,17 @@ def test_steps_to_threshold_uses_the_mean_curve_and_both_axes():
     r = steps_to_threshold([a, b], 80.0)
     assert (r["first_steps"], r["sustained_steps"]) == (15_000, 15_000)
     assert (r["first_cost"], r["sustained_cost"]) == (30_000, 30_000)
+
+
+def test_metaworld_expert_reference_runs_on_the_eval_protocol_and_refuses_other_suites():
+    import pytest
+
+    from qshaping.config import EvalConfig
+    from qshaping.experiments.reference import expert_reference
+    from qshaping.tasks import TaskError
+
+    r = expert_reference("door-close", EvalConfig(episodes=1))
+    assert r.policy == "metaworld.policies.SawyerDoorCloseV3Policy" and r.episodes == 1
+    assert r.success_rate == 1.0 and r.return_mean > 1000  # the scripted controller closes the door
+    with pytest.raises(TaskError, match="MetaWorld only"):
+        expert_reference("Pendulum-v1")
