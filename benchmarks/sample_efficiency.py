@@ -8,7 +8,8 @@ evaluation of any method in the comparison (the paper uses the best baseline; on
 leaves a do-nothing optimum, e.g. MountainCarContinuous, that would make the threshold trivial).
 The evaluation at a shaping step is taken before shaping; the rows ``qshaping@after`` use the evaluation
 right after shaping at that step instead (shaping uses no env steps).
-``td3-ln`` is TD3 with LayerNorm critics. The method ``td3-warmup`` is TD3 whose first --warmup-updates updates move the critics only
+``td3-ln`` is TD3 with LayerNorm critics; ``reward-shaping`` is TD3 on the reward plus the --heuristic program's
+bonus (``qshaping.reward_shaping.method``). The method ``td3-warmup`` is TD3 whose first --warmup-updates updates move the critics only
 (``experimental.actor_warmup``): a control for the critic-only start that Q-shaping's hold and a dropped
 program's reset give TD3 (docs/results.md).
 
@@ -36,12 +37,13 @@ import torch
 from qshaping.config import RunConfig, load_config
 from qshaping.experiments.metrics import comparison_threshold, mean_curve, run_curves, steps_to_threshold
 from qshaping.heuristics.library import library_path
-from qshaping.methods import hooks_for, open_run
+from qshaping.methods import open_run, resume_run
 from qshaping.options import add_run_options, config_from_args
 from qshaping.program import store_program
-from qshaping.run import Trainer, run_complete
+from qshaping.reward_shaping.heuristic_reward import SHAPED_SUFFIX
+from qshaping.run import run_complete
 
-METHODS = ("td3", "qshaping", "td3-warmup", "td3-ln")
+METHODS = ("td3", "qshaping", "td3-warmup", "td3-ln", "reward-shaping")
 
 
 def method_config(method: str, args: argparse.Namespace) -> RunConfig:
@@ -60,16 +62,17 @@ def method_config(method: str, args: argparse.Namespace) -> RunConfig:
 def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
     """Train (or resume, or reuse) one method's run; returns its folder."""
     cfg = method_config(method, args)
+    stored = dataclasses.replace(cfg, task=cfg.task + SHAPED_SUFFIX) if cfg.method == "reward-shaping" else cfg
     run_dir = out / method
     extend = False
-    if (run_dir / "config.json").exists() and (old := load_config(run_dir / "config.json")) != cfg:
-        extend = args.extend and old.steps < cfg.steps and dataclasses.replace(old, steps=cfg.steps) == cfg
+    if (run_dir / "config.json").exists() and (old := load_config(run_dir / "config.json")) != stored:
+        extend = args.extend and old.steps < cfg.steps and dataclasses.replace(old, steps=cfg.steps) == stored
         if not extend:
             raise SystemExit(f"{run_dir} holds a run with another configuration; use another --out"
                              + ("" if args.extend else " (or --extend, if only its budget is smaller)"))
     if run_complete(run_dir) and not extend:
         return run_dir
-    tr = Trainer.resume(run_dir, hooks_for, steps=cfg.steps) if extend else open_run(cfg, run_dir)
+    tr = resume_run(run_dir, steps=cfg.steps) if extend else open_run(cfg, run_dir)
     if cfg.method == "qshaping" and tr.t == 0:  # the hand-written library program (provenance: qshaping developers)
         store_program(run_dir, library_path(cfg.task).read_text())
     t0 = time.time()

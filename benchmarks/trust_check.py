@@ -37,7 +37,7 @@ def verdicts(task_id: str, kind: str, args: argparse.Namespace, run_dir: Path) -
     """Train one population until every member has a trust verdict; returns the ``trust`` events."""
     task = get_task(task_id)
     over = dict(task=task_id, method="qshaping", steps=args.budget, population=args.seeds, no_selection=True,
-                **{"shaping.heuristic": heuristic_spec(kind)})
+                **{"heuristic": heuristic_spec(kind)})
     first = min(config_from_args(args, **over).shaping.at)
     cfg = config_from_args(args, **over, **{"td3.learning_starts": getattr(args, "td3.learning_starts") or first})
     limit = first + cfg.shaping.actor_hold

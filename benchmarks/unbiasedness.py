@@ -11,9 +11,10 @@ i.e. K single runs with seeds s..s+K-1, no selection):
   rs-random    TD3 on rewards shaped by the same random heuristic set
   rs-library   (optional) TD3 on rewards shaped by the library heuristic set
 
-The reward-shaping sets are exactly the Q-shaping runs' sets: the corrupt program runs in the sandbox, with the
-run's seed, on the states a Q-shaping run with the same seeds has visited by --shape-at (uniform random actions
-before learning starts, so a short random rollout reproduces them). The bonus is ``weight * (1 - gamma) *
+The reward-shaping runs are ``--method reward-shaping`` runs, and their sets are exactly the Q-shaping runs' sets:
+the corrupt program runs in the sandbox, with the run's seed, on the states a Q-shaping run with the same seeds
+has visited by --shape-at (uniform random actions before learning starts, so a short random rollout reproduces
+them; ``qshaping.reward_shaping.method``). The bonus is ``weight * (1 - gamma) *
 Q_hat(s, a)`` (see ``qshaping.reward_shaping.heuristic_reward``); evaluation always uses the true reward.
 
 At the end of the budget it prints each method's final evaluation return (mean +- std over seeds, 95% CI) and
@@ -33,7 +34,6 @@ import argparse
 import dataclasses
 import json
 import math
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Optional
@@ -43,21 +43,18 @@ import torch
 from scipy import stats
 
 from qshaping.config import RunConfig, TD3Config, load_config
-from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.heuristics.library import load_library_program
 from qshaping.heuristics.providers.corrupt import corrupt_program, parse_corruption
-from qshaping.heuristics.sandbox import run_heuristic
-from qshaping.methods import hooks_for, open_run
+from qshaping.methods import hooks_for, open_run, resume_run
 from qshaping.options import add_run_options, config_from_args
-from qshaping.program import store_program, visited_states
-from qshaping.reward_shaping import RewardShapingSpec, create_reward_shaped_run, resume_reward_shaped_run
+from qshaping.program import store_program
 from qshaping.reward_shaping.heuristic_reward import SHAPED_SUFFIX
-from qshaping.run import Trainer, read_metrics, run_complete
+from qshaping.reward_shaping.method import create_run as create_reward_shaping_run
+from qshaping.run import read_metrics, run_complete
 from qshaping.tasks import Task, get_task
 
 ALL_METHODS = ("td3", "qs-library", "qs-flip", "qs-random", "rs-flip", "rs-random", "rs-library")
 DEFAULT_METHODS = ALL_METHODS[:-1]
-SHAPING_NAME = "shaping0"  # the name algorithm.QShaping gives the first shaping phase
 
 
 def heuristic_spec(kind: str) -> str:
@@ -76,35 +73,12 @@ def heuristic_program(task: Task, kind: str) -> str:
 
 
 def base_config(args: argparse.Namespace, method: str, kind: Optional[str]) -> RunConfig:
-    """The run config every method shares (K members, no selection, learning from the first shaping step);
-    Q-shaping adds its phases with the ``kind`` program."""
-    qs = config_from_args(args, method="qshaping", population=args.seeds, no_selection=True,
-                          **{"shaping.heuristic": heuristic_spec(kind or "library")})
-    starts = getattr(args, "td3.learning_starts") or qs.shaping.at[0]
-    cfg = config_from_args(args, method="qshaping" if method.startswith("qs-") else "td3", population=args.seeds,
-                           no_selection=True, **{"shaping.heuristic": heuristic_spec(kind or "library"),
-                                                 "td3.learning_starts": starts})
-    return cfg
-
-
-def reward_shaping_set(cfg: RunConfig, task: Task, code: str, n_states: int) -> HeuristicSet:
-    """The heuristic set a Q-shaping run with ``cfg``'s seeds would get at its shaping step (step ``shape_at``).
-
-    Members act uniformly at random until ``learning_starts`` (== the shaping step here), so stepping a throwaway
-    trainer that far, without updates, reproduces their buffers; the states are then drawn exactly as
-    ``qshaping.methods.heuristic_set`` draws them, and the program runs in the sandbox with the run's seed.
-    """
-    shape_at = cfg.td3.learning_starts
-    with tempfile.TemporaryDirectory() as tmp:
-        tr = Trainer(cfg, Path(tmp), task=task)
-        while tr.t < shape_at:
-            tr.step()  # t <= learning_starts: uniform actions, no TD update
-        states = visited_states(tr, n_states, SHAPING_NAME)
-    hs = run_heuristic(code, task, states, cfg.seed)
-    return HeuristicSet(**{k: getattr(hs, k) for k in ("good_states", "good_actions", "good_q", "bad_states",
-                                                       "bad_actions", "bad_q")},
-                        provenance={**hs.provenance, "n_states": len(states), "states": f"visited by step {shape_at} "
-                                    f"(uniform random actions), drawn as {SHAPING_NAME}"})
+    """The run config of one method (K members, no selection, learning from the first shaping step): ``td3``,
+    Q-shaping (``qs-KIND``) or reward shaping (``rs-KIND``) with the ``kind`` program."""
+    common = dict(population=args.seeds, no_selection=True, heuristic=heuristic_spec(kind or "library"))
+    starts = getattr(args, "td3.learning_starts") or config_from_args(args, method="qshaping", **common).shaping.at[0]
+    name = {"qs": "qshaping", "rs": "reward-shaping"}.get(method.partition("-")[0], "td3")
+    return config_from_args(args, method=name, **common, **{"td3.learning_starts": starts})
 
 
 def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
@@ -120,15 +94,9 @@ def run_method(method: str, args: argparse.Namespace, out: Path) -> Path:
                          f"use another --out")
     if run_complete(run_dir):
         return run_dir
-    if family == "rs":
-        if (run_dir / "config.json").exists():
-            tr = resume_reward_shaped_run(run_dir, hooks_for)
-        else:
-            code = heuristic_program(task, kind)
-            hs = reward_shaping_set(cfg, task, code, base_config(args, "qs-" + kind, kind).shaping.n_states)
-            spec = RewardShapingSpec(base_task=task.id, weight=args.rs_weight, gamma=cfg.td3.gamma,
-                                     source=heuristic_spec(kind))
-            tr = create_reward_shaped_run(cfg, run_dir, spec, hs, hooks_for(cfg), program=code)
+    if family == "rs":  # the (corrupted) library program given directly; no provider involved
+        tr = resume_run(run_dir) if (run_dir / "config.json").exists() else \
+            create_reward_shaping_run(cfg, run_dir, hooks_for(cfg), code=heuristic_program(task, kind))
     else:
         tr = open_run(cfg, run_dir)
         if family == "qs" and tr.t == 0:  # the (corrupted) library program; no provider involved
@@ -200,7 +168,6 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_run_options(ap, exclude=("method", "population"))
     ap.add_argument("--seeds", type=int, default=2, help="members (= single runs) per method")
-    ap.add_argument("--rs-weight", type=float, default=1.0, help="reward-shaping bonus weight")
     ap.add_argument("--last", type=int, default=1, help="final return = mean of each seed's last N evaluations")
     ap.add_argument("--alpha", type=float, default=0.05)
     ap.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=ALL_METHODS)
@@ -215,7 +182,7 @@ def main() -> None:
     out = Path(args.out or f"benchmarks/results/unbiased-{ref.task}")
     out.mkdir(parents=True, exist_ok=True)
     print(f"{ref.task}: {ref.steps} steps, {args.seeds} seeds from {ref.seed}, reward-shaping weight "
-          f"{args.rs_weight}; methods {' '.join(args.methods)}; td3 {json.dumps(dataclasses.asdict(ref.td3))}; "
+          f"{base_config(args, 'rs-flip', 'flip').reward_shaping.weight}; methods {' '.join(args.methods)}; td3 {json.dumps(dataclasses.asdict(ref.td3))}; "
           f"shaping {json.dumps(dataclasses.asdict(ref.shaping))}", flush=True)
     dirs = {m: run_method(m, args, out) for m in args.methods}
     finals = {m: final_returns(d, args.last) for m, d in dirs.items()}

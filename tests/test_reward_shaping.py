@@ -134,3 +134,40 @@ def test_shaped_run_resumes_mid_episode_like_an_uninterrupted_one(task, hs, tmp_
     assert resumed.t == 100
     resumed.train()
     assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
+
+
+def test_reward_shaping_method_trains_resumes_and_keeps_the_true_reward_for_evaluation(tmp_path):
+    """`--method reward-shaping --heuristic SPEC`: one program, its set on the random-action states, the bonus
+    on every training step; evaluation on the true reward; a killed run resumes to the uninterrupted numbers."""
+    from conftest import crash_training
+
+    from qshaping import cli
+    from qshaping.methods import create_run, resume_run
+    from qshaping.run import read_metrics
+
+    p = cli.build_parser()
+    cfg = cli.config_from_args(p.parse_args(
+        ["train", "--task", "Pendulum-v1", "--method", "reward-shaping", "--heuristic", "corrupt:flip:library",
+         "--steps", "400", "--hidden", "16", "16", "--batch-size", "16", "--learning-starts", "100",
+         "--eval-every", "200", "--eval-episodes", "1", "--rs-n-states", "200", "--rs-weight", "10",
+         "--checkpoint-every", "100"]))
+    assert (cfg.reward_shaping.heuristic, cfg.reward_shaping.weight, cfg.shaping) == ("corrupt:flip:library", 10.0, None)
+    full = create_run(cfg, tmp_path / "full")
+    full.train()
+    assert full.cfg.task == "Pendulum-v1+rs" and full.eval_task.id == "Pendulum-v1"
+    assert (tmp_path / "full" / "reward_shaping" / "program.py").exists()
+    assert (tmp_path / "full" / "heuristic" / "records").is_dir()  # the provider's records
+    crash_training(create_run(cfg, tmp_path / "crashed"), 333)
+    resume_run(tmp_path / "crashed").train()
+    assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
+    from qshaping.reward_shaping import HeuristicRewardWrapper
+
+    wrapped = lambda env: any(isinstance(e, HeuristicRewardWrapper) for e in _chain(env))  # noqa: E731
+    assert all(wrapped(e) for e in full.envs.envs) and not any(wrapped(e) for e in full._eval_envs)
+
+
+def _chain(env):
+    """An env and every env it wraps."""
+    while env is not None:
+        yield env
+        env = getattr(env, "env", None)

@@ -52,17 +52,17 @@ def cmd_tasks(args: argparse.Namespace) -> int:
 # -- train -----------------------------------------------------------------------------------------------
 def cmd_train(args: argparse.Namespace) -> int:
     """Train (or resume) one run and print where its results are."""
-    from qshaping.methods import hooks_for
-    from qshaping.run import Trainer, default_run_dir
+    from qshaping.methods import create_run, resume_run
+    from qshaping.run import default_run_dir
 
     _set_threads(args.threads)
     if args.resume:
-        trainer = Trainer.resume(Path(args.resume), hooks_for, steps=args.steps)
+        trainer = resume_run(Path(args.resume), steps=args.steps)
         print(f"resuming {args.resume} at step {trainer.t}/{trainer.cfg.steps}", file=sys.stderr)
     else:
         cfg = config_from_args(args)
         out = Path(args.out) if args.out else default_run_dir(cfg)
-        trainer = Trainer.create(cfg, out, hooks_for(cfg), argv=sys.argv)
+        trainer = create_run(cfg, out, argv=sys.argv)
     trainer.prepare()
     trainer.train(progress=not args.no_progress)
     print_run_summary(trainer.run_dir)
@@ -140,7 +140,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     _set_threads(args.threads)
     sc = default_config(args.task, "qshaping", shaping={"heuristic": args.heuristic}).shaping  # the task's recipe
     out = Path(args.out) if args.out else Path("runs/verify") / f"{args.task}-{args.seed}"
-    code = obtain_program(get_task(args.task), sc, args.seed, out / "records")
+    code = obtain_program(get_task(args.task), sc.heuristic, args.seed, out / "records", sc.samples, sc.retries)
     v = verify(args.task, code, explore_steps=args.explore_steps, episodes=args.episodes, seed=args.seed)
     out.mkdir(parents=True, exist_ok=True)
     (out / "verdict.json").write_text(json.dumps(v.to_dict(), indent=2) + "\n")

@@ -103,13 +103,15 @@ class EvalConfig:
         _require(self.episodes >= 1, f"eval.episodes must be >= 1, got {self.episodes}")
 
 
+HEURISTIC_HELP = "heuristic provider: library | file:PATH | openai[:MODEL] | local | replay:DIR | corrupt:KIND:SPEC"
+
+
 @dataclass(frozen=True)
 class ShapingConfig:
     """Q-shaping (paper Algorithm 1, Eq. 1 and Eq. 2). ``ShapingConfig()`` is what ``qshaping train`` runs on a
     classic task; ``qshaping.recipes`` holds the one other recipe (MetaWorld). See docs/algorithm.md."""
 
-    heuristic: str = opt("library", "heuristic provider: library | file:PATH | openai[:MODEL] | local | replay:DIR "
-                                    "| corrupt:KIND:SPEC")
+    heuristic: str = opt("library", HEURISTIC_HELP, "heuristic")
     at: tuple[int, ...] = opt((5_000,), "per-agent steps at which every member is shaped", "shape-at")
     q_shaping: bool = opt(True, "Q-network shaping (Eq. 1); --no-q-shaping is the ablation")
     policy_shaping: bool = opt(True, "policy-network shaping (Eq. 2); --no-policy-shaping is the ablation")
@@ -145,6 +147,26 @@ class ShapingConfig:
             v = getattr(self, name)
             _require(math.isfinite(v) and v >= 0, f"shaping.{name} must be >= 0, got {v!r}")
         _require(0.0 <= self.anneal_gate <= 1.0, f"shaping.anneal_gate must be in [0, 1], got {self.anneal_gate!r}")
+
+
+@dataclass(frozen=True)
+class RewardShapingConfig:
+    """The reward-shaping baseline (``qshaping.reward_shaping``): the same heuristic's triples, as a bonus
+    ``weight * (1 - gamma) * Q_hat(s, a)`` on every training step of the run (evaluation: the true reward)."""
+
+    heuristic: str = opt("library", HEURISTIC_HELP, "heuristic")  # one --heuristic flag for both methods
+    weight: float = opt(1.0, "weight of the reward bonus", "rs-weight")
+    n_states: int = opt(2_000, "states of the first learning_starts random-action steps handed to the program",
+                        "rs-n-states")
+    k: int = opt(8, "nearest triples in the bonus's Q estimate", "rs-k")
+    support: float = opt(3.0, "distance (in bandwidths) at which a lone triple's estimate halves", "rs-support")
+
+    def __post_init__(self) -> None:
+        _require(math.isfinite(self.weight), f"reward_shaping.weight must be finite, got {self.weight!r}")
+        for name in ("n_states", "k"):
+            _require(getattr(self, name) >= 1, f"reward_shaping.{name} must be >= 1, got {getattr(self, name)}")
+        _require(math.isfinite(self.support) and self.support > 0,
+                 f"reward_shaping.support must be > 0, got {self.support!r}")
 
 
 @dataclass(frozen=True)
@@ -184,7 +206,7 @@ class RunConfig:
     """One run: a task, a method, a population, a budget of per-agent env steps, and one master seed."""
 
     task: str = opt("Pendulum-v1", "task id (`qshaping tasks`), or gym:ID for any Gymnasium Box task")
-    method: str = opt("td3", "the method: td3, td3-ln (LayerNorm critics), ddpg or qshaping")
+    method: str = opt("td3", "the method: td3, td3-ln (LayerNorm critics), ddpg, qshaping or reward-shaping")
     steps: int = opt(20_000, "per-agent env steps (default: the task's budget)")
     seed: int = opt(0, "master seed; member p draws every stream from seed + p")
     population: int = opt(1, "members (default: 20 for qshaping, else 1)")
@@ -192,11 +214,12 @@ class RunConfig:
     eval: EvalConfig = opt(help="the evaluation protocol", factory=EvalConfig)
     checkpoint_every: int = opt(0, "checkpoint every N steps (0: at every evaluation)")
     shaping: Optional[ShapingConfig] = opt(None, "Q-shaping's phases (method qshaping only)")
+    reward_shaping: Optional[RewardShapingConfig] = opt(None, "the reward bonus (method reward-shaping only)")
     selection: Optional[SelectionConfig] = opt(None, "keep the best `keep` of the population at step `at`")
     experimental: ExperimentalConfig = opt(help="research variants", factory=ExperimentalConfig)
     config_version: int = CONFIG_VERSION
 
-    METHODS = ("td3", "td3-ln", "ddpg", "qshaping")
+    METHODS = ("td3", "td3-ln", "ddpg", "qshaping", "reward-shaping")
 
     def __post_init__(self) -> None:
         _require(self.config_version == CONFIG_VERSION,
@@ -209,6 +232,8 @@ class RunConfig:
         _require(isinstance(self.seed, int) and self.seed >= 0, f"seed must be an integer >= 0, got {self.seed!r}")
         _require((self.method == "qshaping") == (self.shaping is not None),
                  "method 'qshaping' needs a shaping config, and only it takes one")
+        _require((self.method == "reward-shaping") == (self.reward_shaping is not None),
+                 "method 'reward-shaping' needs a reward_shaping config, and only it takes one")
         if self.selection is not None:
             _require(self.selection.keep < self.population,
                      f"selection.keep ({self.selection.keep}) must be smaller than population ({self.population})")
@@ -218,8 +243,8 @@ class RunConfig:
         return self.checkpoint_every or self.eval.every
 
 
-_NESTED = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig, "selection": SelectionConfig,
-           "experimental": ExperimentalConfig}
+_NESTED = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig, "reward_shaping": RewardShapingConfig,
+           "selection": SelectionConfig, "experimental": ExperimentalConfig}
 
 
 def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:

@@ -3,6 +3,8 @@
 - ``td3``: no hooks. ``ddpg``: the same loop on ``TD3Config.ddpg()`` (one critic, no smoothing, no delay).
   ``td3-ln``: TD3 with LayerNorm critics (``recipes.METHOD_TD3``).
 - ``qshaping``: :class:`qshaping.algorithm.QShaping` (Algorithm 1's shaping, hold, anneal, trust check).
+- ``reward-shaping``: TD3 on the task's reward plus the heuristic's bonus (``qshaping.reward_shaping.method``:
+  its own task, built from the run folder; no hooks).
 - any method with ``cfg.selection``: :class:`qshaping.algorithm.Selection` (best ``keep`` of the population).
 - ``cfg.experimental``'s variants, if any (``qshaping.experimental``).
 """
@@ -16,6 +18,7 @@ from typing import Any, Optional, Sequence
 from qshaping import experimental
 from qshaping.algorithm import QShaping, Selection
 from qshaping.config import RunConfig
+from qshaping.reward_shaping import method as reward_shaping
 from qshaping.run import Hook, Trainer
 
 
@@ -27,11 +30,25 @@ def hooks_for(cfg: RunConfig) -> list[Hook]:
     return hooks + list(experimental.hooks_for(cfg.experimental))
 
 
+def create_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> Trainer:
+    """A new run of ``cfg``'s method in ``run_dir``."""
+    if cfg.method == "reward-shaping":
+        return reward_shaping.create_run(cfg, run_dir, hooks_for(cfg), argv=argv)
+    return Trainer.create(cfg, run_dir, hooks_for(cfg), argv=argv)
+
+
+def resume_run(run_dir: Path, steps: Optional[int] = None) -> Trainer:
+    """Continue (or, with ``steps``, extend) the run in ``run_dir``, whatever its method."""
+    if reward_shaping.is_reward_shaped(run_dir):
+        return reward_shaping.resume_reward_shaped_run(run_dir, hooks_for, steps=steps)
+    return Trainer.resume(run_dir, hooks_for, steps=steps)
+
+
 def open_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> Trainer:
     """Resume the run in ``run_dir`` if there is one, else create it from ``cfg`` (with its method's hooks)."""
     if (Path(run_dir) / "config.json").exists():
-        return Trainer.resume(run_dir, hooks_for)
-    return Trainer.create(cfg, run_dir, hooks_for(cfg), argv=argv)
+        return resume_run(run_dir)
+    return create_run(cfg, run_dir, argv=argv)
 
 
 def event_log(run_dir: Path) -> list[dict[str, Any]]:

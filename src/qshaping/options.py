@@ -15,16 +15,19 @@ import json
 import typing
 from typing import Any, Iterator, Optional
 
-from qshaping.config import (ConfigError, EvalConfig, ExperimentalConfig, RunConfig, SelectionConfig, ShapingConfig,
-                             TD3Config)
+from qshaping.config import (ConfigError, EvalConfig, ExperimentalConfig, RewardShapingConfig, RunConfig,
+                             SelectionConfig, ShapingConfig, TD3Config)
 from qshaping.recipes import RECIPES, default_config
 
 SECTIONS: dict[str, type] = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig,
-                             "selection": SelectionConfig, "experimental": ExperimentalConfig}
+                             "reward_shaping": RewardShapingConfig, "selection": SelectionConfig,
+                             "experimental": ExperimentalConfig}
 RUN_FIELDS = ("task", "method", "steps", "seed", "population", "checkpoint_every")
-FLAGGED = ("td3", "eval", "shaping", "selection")  # sections with flags; experimental: --set only
+FLAGGED = ("td3", "eval", "shaping", "reward_shaping", "selection")  # experimental: --set only
 GROUPS = {"td3": "TD3 backbone (every method)", "eval": "evaluation", "shaping": "Q-shaping (method qshaping)",
+          "reward_shaping": "reward shaping (method reward-shaping)",
           "selection": "selection (Algorithm 1; any method with --keep)"}
+SHARED = ("heuristic",)  # fields of several sections behind one flag (each method reads its own section)
 
 
 def _fields(section: Optional[str]) -> Iterator[dataclasses.Field]:
@@ -46,7 +49,7 @@ def flag_name(section: Optional[str], f: dataclasses.Field) -> str:
 
 
 def dest(section: Optional[str], f: dataclasses.Field) -> str:
-    return f.name if section is None else f"{section}.{f.name}"
+    return f.name if section is None or f.name in SHARED else f"{section}.{f.name}"
 
 
 def _default(section: Optional[str], f: dataclasses.Field) -> Any:
@@ -89,6 +92,8 @@ def add_run_options(p: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -
             if section is None and f.name in exclude:
                 continue
             name = flag_name(section, f)
+            if name in seen and f.name in SHARED:
+                continue
             if name in seen:
                 raise AssertionError(f"two config fields share the flag {name}")
             seen.add(name)

@@ -24,19 +24,20 @@ HEURISTIC_DIR = "heuristic"
 PROGRAM = "program.py"
 
 
-def obtain_program(task: Task, sc: ShapingConfig, seed: int, record_dir: Path) -> str:
-    """Ask ``sc.heuristic``'s provider for a program that passes the contract; records go to ``record_dir``."""
+def obtain_program(task: Task, spec: str, seed: int, record_dir: Path, samples: int = 1, retries: int = 2) -> str:
+    """Ask provider ``spec`` for a program that passes the contract (up to ``samples`` programs, each with
+    ``retries`` repairs); its records go to ``record_dir``."""
     from qshaping.heuristics.pipeline import HeuristicsNotObtained, obtain_heuristics, sample_states
     from qshaping.heuristics.providers import ProviderError, parse_provider_spec
 
     try:
-        provider = parse_provider_spec(sc.heuristic)
+        provider = parse_provider_spec(spec)
         states = sample_states(task, 500, seed)
-        result = obtain_heuristics(provider, task, states, samples=sc.samples, retries=sc.retries, seed=seed,
+        result = obtain_heuristics(provider, task, states, samples=samples, retries=retries, seed=seed,
                                    record_dir=record_dir)
         return result.best.code
     except (HeuristicsNotObtained, ProviderError) as e:
-        raise RunError(f"no usable heuristic from {sc.heuristic!r}: {e}") from e
+        raise RunError(f"no usable heuristic from {spec!r}: {e}") from e
 
 
 def store_program(run_dir: Path, code: str) -> Path:
@@ -52,7 +53,8 @@ def prepare_program(trainer: Trainer, sc: ShapingConfig) -> Path:
     if program.exists():
         return program
     records = trainer.run_dir / HEURISTIC_DIR / "records"
-    return store_program(trainer.run_dir, obtain_program(trainer.task, sc, trainer.cfg.seed, records))
+    code = obtain_program(trainer.task, sc.heuristic, trainer.cfg.seed, records, sc.samples, sc.retries)
+    return store_program(trainer.run_dir, code)
 
 
 def visited_states(trainer: Trainer, n: int, name: str) -> np.ndarray:
