@@ -186,16 +186,9 @@ class Trainer:
     def create(cls, cfg: RunConfig, run_dir: Path, hooks: Sequence[Hook] = (), task: Optional[Task] = None,
                argv: Optional[Sequence[str]] = None, eval_task: Optional[Task] = None) -> "Trainer":
         """Start a new run in ``run_dir`` (a folder without a run in it)."""
-        run_dir = Path(run_dir)
-        if (run_dir / "config.json").exists():
-            raise RunError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it, "
-                           f"or choose another --out")
+        refuse_existing_run(run_dir)
         trainer = cls(cfg, run_dir, hooks, task, eval_task)
-        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        save_config(cfg, run_dir / "config.json")
-        atomic_write_text(run_dir / "provenance.json", json.dumps(provenance(cfg, argv), indent=2) + "\n")
-        with open(run_dir / "metrics.csv", "w", newline="") as fh:
-            csv.writer(fh).writerow(METRIC_FIELDS)
+        create_run_folder(cfg, run_dir, argv)
         trainer._write_status("running")
         return trainer
 
@@ -359,11 +352,7 @@ class Trainer:
                 "train_return_mean": float(np.mean(eps)) if eps else "",
                 "critic_loss": "" if closs is None else float(closs[i]),
                 "actor_loss": "" if aloss is None else float(aloss[i])})
-        with open(self.run_dir / "metrics.csv", "a", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)
-            w.writerows(rows)
-            fh.flush()
-            os.fsync(fh.fileno())
+        append_metrics(self.run_dir, rows)
         self.metrics_rows += len(rows)
         writer = self.writer()
         if writer is not None:
@@ -384,8 +373,7 @@ class Trainer:
         """Append a phase's log to events.jsonl (rewritten on resume, so it never has duplicates)."""
         entry = {"event": name, "step": self.t, "total_env_steps": self.total_env_steps, **log}
         self.event_log.append(entry)
-        with open(self.run_dir / "events.jsonl", "a") as fh:
-            fh.write(json.dumps(entry, default=float) + "\n")
+        append_event(self.run_dir, entry)
 
     def writer(self):
         """The TensorBoard writer (None when tensorboard is not installed)."""
@@ -403,9 +391,8 @@ class Trainer:
             self._writer = None
 
     def _write_status(self, status: str) -> None:
-        atomic_write_text(self.run_dir / "status.json", json.dumps(
-            {"status": status, "step": self.t, "steps": self.cfg.steps, "total_env_steps": self.total_env_steps,
-             "eval_env_steps": self.eval_env_steps, "members": self.member_ids}, indent=2) + "\n")
+        write_status(self.run_dir, status, step=self.t, steps=self.cfg.steps, total_env_steps=self.total_env_steps,
+                     eval_env_steps=self.eval_env_steps, members=self.member_ids)
 
     # -- population surgery ----------------------------------------------------------------------------
     def select_members(self, index: Sequence[int]) -> None:
@@ -482,18 +469,59 @@ class Trainer:
             self.last_eval = (st["last_eval"][0], EvalResult(**st["last_eval"][1]))
 
     def _truncate_metrics(self) -> None:
-        """Drop metrics rows and event log lines written after the checkpoint we resumed from."""
-        path = self.run_dir / "metrics.csv"
-        with open(path, newline="") as fh:
-            rows = list(csv.reader(fh))
-        header, body = rows[0], rows[1:1 + self.metrics_rows]
-        text = io.StringIO(newline="")
-        w = csv.writer(text)
-        w.writerow(header)
-        w.writerows(body)
-        atomic_write_text(path, text.getvalue())
-        atomic_write_text(self.run_dir / "events.jsonl",
-                          "".join(json.dumps(e, default=float) + "\n" for e in self.event_log))
+        truncate_run_files(self.run_dir, self.metrics_rows, self.event_log)
+
+
+# -- the run folder's files (shared by every runner: the TD3 loop here, the SB3 baselines) ----------------
+def refuse_existing_run(run_dir: Path) -> None:
+    """Raise :class:`RunError` if ``run_dir`` already holds a run (its data is never overwritten)."""
+    if (Path(run_dir) / "config.json").exists():
+        raise RunError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it, "
+                       f"or choose another --out")
+
+
+def create_run_folder(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> None:
+    """config.json, provenance.json, the metrics header and checkpoints/ of a new run."""
+    run_dir = Path(run_dir)
+    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    save_config(cfg, run_dir / "config.json")
+    atomic_write_text(run_dir / "provenance.json", json.dumps(provenance(cfg, argv), indent=2) + "\n")
+    with open(run_dir / "metrics.csv", "w", newline="") as fh:
+        csv.writer(fh).writerow(METRIC_FIELDS)
+
+
+def append_metrics(run_dir: Path, rows: Sequence[dict[str, Any]]) -> None:
+    """Append metrics rows (dicts over :data:`METRIC_FIELDS`) to metrics.csv, on disk before it returns."""
+    with open(Path(run_dir) / "metrics.csv", "a", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=METRIC_FIELDS)
+        w.writerows(rows)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def append_event(run_dir: Path, entry: dict[str, Any]) -> None:
+    """Append one entry to events.jsonl."""
+    with open(Path(run_dir) / "events.jsonl", "a") as fh:
+        fh.write(json.dumps(entry, default=float) + "\n")
+
+
+def write_status(run_dir: Path, status: str, **fields: Any) -> None:
+    """status.json: ``running`` or ``complete``, with the runner's progress fields."""
+    atomic_write_text(Path(run_dir) / "status.json", json.dumps({"status": status, **fields}, indent=2) + "\n")
+
+
+def truncate_run_files(run_dir: Path, metrics_rows: int, event_log: Sequence[dict[str, Any]]) -> None:
+    """Keep the first ``metrics_rows`` metrics rows and exactly ``event_log`` (what a checkpoint had written):
+    rows and events written after it are dropped, so a resumed run never holds duplicates."""
+    path = Path(run_dir) / "metrics.csv"
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    text = io.StringIO(newline="")
+    w = csv.writer(text)
+    w.writerow(rows[0])
+    w.writerows(rows[1:1 + metrics_rows])
+    atomic_write_text(path, text.getvalue())
+    atomic_write_text(Path(run_dir) / "events.jsonl", "".join(json.dumps(e, default=float) + "\n" for e in event_log))
 
 
 def latest_checkpoint(run_dir: Path) -> Optional[Path]:
