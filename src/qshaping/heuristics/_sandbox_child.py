@@ -1,33 +1,39 @@
 """Child side of the heuristic sandbox. Run as a script: ``python -I -B _sandbox_child.py WORKDIR``.
 
-This file is started by :func:`qshaping.heuristics.sandbox.run_program` in a fresh process; it is never
-imported by the training process. It deliberately imports nothing from qshaping (``-I`` keeps the script's
-folder and the user's site off ``sys.path``), only the standard library and numpy.
+This file is started by :func:`qshaping.heuristics.sandbox.run_program` in a fresh process (normally inside a
+bubblewrap sandbox: new user, PID, IPC, UTS, mount, cgroup and network namespaces and a read-only root that
+holds only the interpreter, its libraries, the standard library and numpy); it is never imported by the
+training process. It imports nothing from qshaping (``-I`` keeps the script's folder and the user's site off
+``sys.path``), only the standard library and numpy.
 
-Protocol (all files live in WORKDIR, written by the parent unless noted):
-    config.json   seed, limits, the runtime allow-lists, whether runtime guards are on, uid/gid to drop to
+Protocol (WORKDIR is read-only for the child; everything in it is written by the parent):
+    config.json   seed, limits, the runtime allow-lists, whether the guards are on, the two output descriptors
     program.py    the untrusted program text
     states.npy    float64 (N, obs_dim) states, read with allow_pickle=False
-    status.json   written by this child: {"ok": true, ...} or {"ok": false, "reason": ..., "message": ...}
-    result.npz    written by this child on success: the six arrays as float64, uncompressed
-    stdout.txt / stderr.txt   the child's fds 1 and 2 (opened by the parent)
+    fd status_fd  written by this child: {"ok": true, ...} or {"ok": false, "reason": ..., "message": ...}
+    fd result_fd  written by this child on success: the six arrays as float64, an uncompressed .npz
+    fds 1 and 2   the program's stdout / stderr (files opened by the parent)
+The parent trusts none of it: it caps and validates both outputs.
 
 Order of events: pre-import every module the program may use and numpy's lazily imported helpers (so that
-no file has to be opened and no module imported later); read inputs and open the two output files; warm numpy
-up (call each common array method, printing, error path, linalg, fft and random once, so that numpy caches
-its lazy look-ups before the guards exist); set the rlimits; drop root privileges (to nobody) if running as
-root; install the seccomp system-call filter (x86_64); install the run-time guards (restricted builtins,
-module proxies, an import allow-list and an audit hook that refuses file/network/process operations); run
-the program; convert its return value to plain
-float64 arrays while the guards are still on; write the results through the already-open descriptors and
-leave with ``os._exit`` so that no finaliser of the program's objects runs afterwards.
+no file has to be opened and no module imported later); read inputs; compile the program; warm numpy up
+(call each common array method, printing, error path, linalg, fft and random once, so that numpy caches its
+lazy look-ups); set the rlimits; drop root privileges (to nobody) when running as real root outside a user
+namespace; install the seccomp **allow-list** (x86_64: memory management, writing to already-open
+descriptors, clocks, futexes, signal masks, exit - nothing that opens, creates, signals or maps a file or a
+process); install the run-time guards (restricted builtins, module proxies, an import allow-list and an audit
+hook that refuses file/network/process operations, dynamic code and frame access). None of these is ever
+relaxed: the seccomp filter cannot be removed, and the audit hook keeps no on/off state the program could
+reach. Run the program; convert its return value to plain float64 arrays; write the results through the
+already-open descriptors without calling anything the program defined, and leave with ``os._exit`` so that
+no finaliser of the program's objects runs afterwards.
 """
 
 from __future__ import annotations
 
 import builtins
 import errno
-import gc
+import keyword
 import importlib
 import io
 import json
@@ -117,23 +123,35 @@ class _Finish(Exception):
 
 
 # --------------------------------------------------------------------------------------------------------
-# Guard state. Kept in a module global that the program cannot reach: the program runs with its own globals
-# and restricted builtins, and frame or ``__globals__`` access is refused statically and by the audit hook.
+# Guard state. The first refusal of the program phase is kept in a plain list. Every function the program
+# can reach (refusing stubs, the restricted import, the guarded library functions) is rebuilt by _isolate()
+# with a tiny globals dict that holds only what it needs, so that a ``__globals__`` obtained through a string
+# attribute access leads to no sandbox internals. Nothing here switches a guard off: the audit hook has no
+# on/off state at all, and the seccomp filter is permanent.
 # --------------------------------------------------------------------------------------------------------
-_STATE = {"phase": "setup", "violation": None}
+_VIOLATIONS: list = []
+
+_TINY_BUILTINS = {n: getattr(builtins, n) for n in (
+    "len", "type", "str", "tuple", "list", "dict", "isinstance", "issubclass", "frozenset", "set", "callable",
+    "repr", "any", "all", "TypeError", "ValueError", "ImportError")}
 
 
-def _record(reason: str, message: str) -> None:
-    """Remember the first violation of the program phase (the program may catch the exception)."""
-    if _STATE["phase"] == "program" and _STATE["violation"] is None:
-        _STATE["violation"] = (reason, message)
+def _isolate(fn: types.FunctionType, **names) -> types.FunctionType:
+    """``fn`` rebuilt with a globals dict holding only ``names`` and a few harmless builtins."""
+    glb = {"__builtins__": _TINY_BUILTINS, "__name__": "sandbox_guard", **names}
+    new = types.FunctionType(fn.__code__, glb, fn.__name__, fn.__defaults__, fn.__closure__)
+    new.__kwdefaults__ = fn.__kwdefaults__
+    new.__qualname__ = fn.__qualname__
+    new.__doc__ = fn.__doc__
+    return new
 
 
 _DENIED_EVENT_PREFIXES = (
     "os.", "shutil.", "subprocess.", "socket.", "ctypes.", "mmap.", "pty.", "fcntl.", "resource.", "signal.",
     "syslog.", "sqlite3.", "urllib.", "http.", "ftplib.", "smtplib.", "poplib.", "imaplib.", "nntplib.",
     "telnetlib.", "webbrowser.", "glob.", "tempfile.", "winreg.", "msvcrt.", "_winapi.", "cpython.",
-    "marshal.", "pickle.", "gc.", "sys.set", "sys._current", "sys.addaudithook",
+    "marshal.", "pickle.", "gc.", "sys.set", "sys._current", "sys.addaudithook", "_thread.",
+    "threading.", "sys.monitoring",
 )
 _DENIED_EVENTS = frozenset({
     "open", "import", "exec_module", "code.__new__", "function.__new__", "builtins.input", "builtins.breakpoint",
@@ -141,39 +159,107 @@ _DENIED_EVENTS = frozenset({
 })
 # Attribute assignments the audit hook refuses (object.__setattr__ is also raised for every class attribute
 # assignment, which dataclasses need, so only these names are refused).
-_DENIED_SETATTR = frozenset({"__code__", "__class__", "__bases__", "__globals__", "__builtins__"})
+_DENIED_SETATTR = frozenset({"__code__", "__class__", "__bases__", "__globals__", "__builtins__", "__defaults__",
+                             "__kwdefaults__", "__mro__"})
 _FRAME_ATTRIBUTES = frozenset({"gi_frame", "cr_frame", "ag_frame", "tb_frame", "f_back", "gi_code", "cr_code",
-                               "ag_code", "f_code"})
+                               "ag_code", "f_code", "f_globals", "f_locals", "f_builtins"})
+#: Identifiers that dynamically generated code (dataclasses' methods, namedtuple's __new__) may contain.
+_GENERATED_DUNDERS = frozenset({
+    "__class__", "__qualname__", "__setattr__", "__delattr__", "__init__", "__repr__", "__eq__", "__lt__",
+    "__le__", "__gt__", "__ge__", "__hash__", "__post_init__", "__dataclass_self__", "__dataclass_builtins_object__",
+    "__dataclass_fields__", "__create_fn__", "__match_args__", "__getstate__", "__setstate__", "__annotations__",
+    "__dataclass_HAS_DEFAULT_FACTORY__", "__dataclass_builtins_hash__", "__dataclass_params__",
+})
 
 
-def _audit_hook(event: str, args: tuple) -> None:
-    """Refuse file, network, process, import and introspection operations once the program may run."""
-    phase = _STATE["phase"]
-    if phase == "setup":
-        return
-    denied = event in _DENIED_EVENTS or event.startswith(_DENIED_EVENT_PREFIXES)
-    if event == "object.__getattr__":
-        # Frames and generator/traceback internals lead to the trusted runner's globals.
-        denied = phase == "program" and len(args) > 1 and args[1] in _FRAME_ATTRIBUTES
-    elif event in ("object.__setattr__", "object.__delattr__"):
-        denied = len(args) > 1 and args[1] in _DENIED_SETATTR
-    if not denied:
-        return
-    shown = ", ".join(repr(a)[:80] for a in args[:3])
-    message = f"forbidden operation: {event}({shown})"
-    _record("forbidden_operation", message)
-    raise SandboxViolation(errno.EPERM, message)
+def _make_audit_hook(program_code: types.CodeType, trusted_files: frozenset, frame_files: frozenset,
+                     forbidden_names: frozenset):
+    """The audit hook, and a ``permit_frames(bool)`` switch that only main() holds (for its own traceback).
+
+    Refused: files, imports, processes, sockets, ``os.*`` and friends, frame access, ``gc``, tracing, audit
+    hook changes, and dynamic code - ``compile``/``exec``/``eval`` of anything but the program itself, except
+    the methods ``dataclasses`` and ``collections.namedtuple`` generate (called from those modules, and only
+    when the generated code names no forbidden builtin, attribute or unexpected dunder). ``sys._getframe`` is
+    allowed to ``frame_files`` only (namedtuple and typing read the calling module's name with it).
+    """
+    state = {"frames": False, "inside": False}
+    class_keys = _CLASS_KEYS | _GENERATED_DUNDERS | {"__wrapped__", "__dict__", "__name__", "__annotations__"}
+    getframe = sys._getframe
+    violations = _VIOLATIONS
+
+    def generated_ok(code: types.CodeType) -> bool:
+        todo = [code]
+        while todo:
+            c = todo.pop()
+            for n in c.co_names:
+                if n in forbidden_names or (n.startswith("__") and n not in _GENERATED_DUNDERS):
+                    return False
+            todo.extend(k for k in c.co_consts if type(k) is types.CodeType)
+        return True
+
+    def caller_in(files: frozenset) -> bool:
+        frame = getframe(2)
+        return frame is not None and frame.f_code.co_filename in files
+
+    def refuse(event: str, args: tuple) -> None:
+        shown = ", ".join(repr(a)[:80] if type(a) in (str, int, float, bool, bytes, tuple) else type(a).__name__
+                          for a in args[:3])
+        message = f"forbidden operation: {event}({shown})"
+        if not violations:
+            violations.append(("forbidden_operation", message))
+        raise SandboxViolation(errno.EPERM, message)
+
+    def hook(event: str, args: tuple) -> None:
+        if state["inside"]:
+            return  # events raised by the hook's own frame look-ups
+        if event == "object.__getattr__":
+            if len(args) > 1 and args[1] in _FRAME_ATTRIBUTES and not state["frames"]:
+                refuse(event, args)
+            return
+        if event in ("object.__setattr__", "object.__delattr__"):
+            if len(args) > 1 and type(args[1]) is str and (
+                    args[1] in _DENIED_SETATTR
+                    or (args[1].startswith("__") and issubclass(type(args[0]), type) and args[1] not in class_keys)):
+                refuse(event, args)
+            return
+        if event == "exec":
+            if args and args[0] is program_code:
+                return
+            state["inside"] = True
+            try:
+                ok = bool(args) and type(args[0]) is types.CodeType and caller_in(trusted_files) and generated_ok(args[0])
+            finally:
+                state["inside"] = False
+            if not ok:
+                refuse(event, args)
+            return
+        if event in ("compile", "sys._getframe"):
+            state["inside"] = True
+            try:
+                ok = caller_in(trusted_files if event == "compile" else frame_files)
+            finally:
+                state["inside"] = False
+            if not ok:
+                refuse(event, args)
+            return
+        if event in _DENIED_EVENTS or event.startswith(_DENIED_EVENT_PREFIXES):
+            refuse(event, args)
+
+    def permit_frames(on: bool) -> None:
+        state["frames"] = bool(on)
+
+    return hook, permit_frames
 
 
 # --------------------------------------------------------------------------------------------------------
-# Restricted builtins and module proxies.
+# Restricted builtins, module proxies and guarded library functions.
 # --------------------------------------------------------------------------------------------------------
 SAFE_BUILTINS = (
     "abs", "all", "any", "ascii", "bin", "bool", "bytearray", "bytes", "callable", "chr", "classmethod",
     "complex", "dict", "divmod", "enumerate", "filter", "float", "format", "frozenset", "hasattr", "hash",
     "hex", "id", "int", "isinstance", "issubclass", "iter", "len", "list", "map", "max", "min", "next",
     "object", "oct", "ord", "pow", "print", "property", "range", "repr", "reversed", "round", "set", "slice",
-    "sorted", "staticmethod", "str", "sum", "super", "tuple", "type", "zip", "Ellipsis", "NotImplemented",
+    "sorted", "staticmethod", "str", "sum", "super", "tuple", "zip", "Ellipsis", "NotImplemented",
     "False", "True", "None", "__build_class__",
     "ArithmeticError", "AssertionError", "AttributeError", "BaseException", "DeprecationWarning", "EOFError",
     "Exception", "FloatingPointError", "GeneratorExit", "IndexError", "KeyError", "LookupError", "MemoryError",
@@ -182,21 +268,142 @@ SAFE_BUILTINS = (
     "Warning", "ZeroDivisionError",
 )
 
+#: Dunder names a class may define (in a class body, through type() or make_dataclass): the ordinary protocol
+#: methods. Everything else (__del__, __class__, __getattr__, __getattribute__, __instancecheck__,
+#: __subclasscheck__, __init_subclass__, __set_name__, __match_args__, __slots__, __reduce__, __array_*__,
+#: descriptors, ...) is refused: those run at times the program does not choose or read attributes by string.
+ALLOWED_DUNDER_METHODS = frozenset({
+    "__init__", "__post_init__", "__repr__", "__str__", "__format__", "__len__", "__iter__", "__next__",
+    "__reversed__", "__contains__", "__getitem__", "__setitem__", "__delitem__", "__call__", "__bool__",
+    "__hash__", "__eq__", "__ne__", "__lt__", "__le__", "__gt__", "__ge__", "__neg__", "__pos__", "__abs__",
+    "__invert__", "__float__", "__int__", "__index__", "__round__", "__enter__", "__exit__",
+    *(f"__{p}{op}__" for op in ("add", "sub", "mul", "matmul", "truediv", "floordiv", "mod", "pow", "and", "or",
+                                "xor", "lshift", "rshift") for p in ("", "r", "i")),
+})
+_CLASS_KEYS = ALLOWED_DUNDER_METHODS | {"__module__", "__qualname__", "__doc__"}
+
+
+def _refuse(kind: str, message: str):
+    """Record ``(kind, message)`` as the run's first refusal and raise :class:`SandboxViolation`."""
+    if not _log:
+        _log.append((kind, message))
+    raise _exc(1, message)
+
+
+_guard_refuse = _isolate(_refuse, _log=_VIOLATIONS, _exc=SandboxViolation)
+
 
 def _forbidden_builtin(name: str):
     """A stand-in for a refused builtin or module function: calling it records ``forbidden_name`` and raises."""
 
     def stub(*args, **kwargs):
-        message = f"forbidden name: {name}() is not available in the sandbox"
-        _record("forbidden_name", message)
-        raise SandboxViolation(errno.EPERM, message)
+        _refuse("forbidden_name", f"forbidden name: {name}() is not available in the sandbox")
 
+    stub = _isolate(stub, _refuse=_guard_refuse)
     stub.__name__ = name
     return stub
 
 
+def _name_ok(name) -> bool:
+    """A real ``str`` that is an identifier, not a keyword and not a dunder."""
+    return type(name) is str and str.isidentifier(name) and not _iskeyword(name) and not name.startswith("__")
+
+
+def _class_dict_ok(namespace) -> bool:
+    """Keys of a class namespace given as a dict: real strings, dunders only from the protocol allow-list."""
+    if type(namespace) is not dict:
+        return False
+    return all(type(k) is str and (not k.startswith("__") or k in _keys) for k in namespace)
+
+
+def _guarded_type(*args):
+    """``type(obj)`` (metaclasses come back as this guard), or ``type(name, bases, dict)`` with a checked dict."""
+    if len(args) == 1:
+        t = _real_type(args[0])
+        return _me[0] if issubclass(t, _real_type) else t
+    if len(args) != 3 or type(args[0]) is not str or type(args[1]) is not tuple or not _class_dict_ok(args[2]):
+        _refuse("forbidden_name", "forbidden name: type() with three arguments takes a str name, a tuple of bases "
+                                  "and a dict whose dunder keys are ordinary protocol methods only")
+    return _real_type(*args)
+
+
+def _guarded_update_wrapper(wrapper, wrapped, assigned=None, updated=None):
+    """functools.update_wrapper with only its default attribute names."""
+    assigned = _defaults[0] if assigned is None else assigned
+    updated = _defaults[1] if updated is None else updated
+    if type(assigned) not in (tuple, list) or type(updated) not in (tuple, list) \
+            or not all(type(a) is str and a in _defaults[0] for a in assigned) \
+            or not all(type(a) is str and a in _defaults[1] for a in updated):
+        _refuse("forbidden_name", "forbidden name: functools.update_wrapper/wraps with attribute names other than "
+                                  "the defaults")
+    return _real(wrapper, wrapped, tuple(assigned), tuple(updated))
+
+
+def _guarded_wraps(wrapped, assigned=None, updated=None):
+    """functools.wraps with only its default attribute names."""
+    assigned = _defaults[0] if assigned is None else assigned
+    updated = _defaults[1] if updated is None else updated
+
+    def decorate(wrapper):
+        return _update(wrapper, wrapped, assigned, updated)
+
+    return decorate
+
+
+def _guarded_make_dataclass(cls_name, fields, *args, **kwargs):
+    """dataclasses.make_dataclass with checked class and field names and namespace keys."""
+    names = []
+    if type(fields) not in (list, tuple):
+        _refuse("forbidden_name", "forbidden name: make_dataclass() fields must be a list or tuple")
+    for item in fields:
+        names.append(item if type(item) is str else (item[0] if type(item) is tuple and len(item) else None))
+    namespace = kwargs.get("namespace")
+    if not _name_ok(cls_name) or not all(_name_ok(n) for n in names) or "bases" in kwargs or args \
+            or (namespace is not None and not _class_dict_ok(namespace)):
+        _refuse("forbidden_name", "forbidden name: make_dataclass() takes plain identifiers as class and field "
+                                  "names, keyword arguments only, and a namespace without special names")
+    return _real(cls_name, fields, **kwargs)
+
+
+def _guarded_dataclass(cls=None, /, **kwargs):
+    """dataclasses.dataclass that first checks the class's field names (as the compiler wrote them)."""
+
+    def wrap(c):
+        if type(c) is not type and not issubclass(type(c), type):
+            _refuse("forbidden_name", "forbidden name: dataclass() applies to classes only")
+        annotations = _type_dict(c).get("__annotations__", {})
+        if type(annotations) is not dict or not all(_name_ok(n) for n in annotations):
+            _refuse("forbidden_name", "forbidden name: dataclass field names must be plain identifiers")
+        return _real(c, **kwargs)
+
+    return wrap if cls is None else wrap(cls)
+
+
+def _guarded_functions() -> dict:
+    """Replacement members of allowed modules, keyed by (module, name), each isolated from this module."""
+    guard_refuse = _guard_refuse
+    name_ok = _isolate(_name_ok, _iskeyword=keyword.iskeyword)
+    class_dict_ok = _isolate(_class_dict_ok, _keys=_CLASS_KEYS)
+    defaults = (tuple(functools.WRAPPER_ASSIGNMENTS), tuple(functools.WRAPPER_UPDATES))
+    me: list = []
+    gtype = _isolate(_guarded_type, _real_type=type, _me=me, _refuse=guard_refuse, _class_dict_ok=class_dict_ok)
+    me.append(gtype)
+    update = _isolate(_guarded_update_wrapper, _real=functools.update_wrapper, _defaults=defaults,
+                      _refuse=guard_refuse)
+    return {
+        ("builtins", "type"): gtype,
+        ("functools", "update_wrapper"): update,
+        ("functools", "wraps"): _isolate(_guarded_wraps, _update=update, _defaults=defaults),
+        ("dataclasses", "make_dataclass"): _isolate(_guarded_make_dataclass, _real=dataclasses.make_dataclass,
+                                                    _name_ok=name_ok, _class_dict_ok=class_dict_ok,
+                                                    _refuse=guard_refuse),
+        ("dataclasses", "dataclass"): _isolate(_guarded_dataclass, _real=dataclasses.dataclass, _name_ok=name_ok,
+                                               _type_dict=type.__dict__["__dict__"].__get__, _refuse=guard_refuse),
+    }
+
+
 def _make_proxy(real: types.ModuleType, name: str, allowed_modules: frozenset, forbidden: frozenset,
-                memo: dict) -> types.ModuleType:
+                memo: dict, replacements: dict) -> types.ModuleType:
     """A module object holding the public names of ``real`` minus the deny-list (allowed submodules proxied).
 
     The names are everything the module itself defines - its ``__dict__``, which is what ``dir()`` lists for
@@ -205,7 +412,8 @@ def _make_proxy(real: types.ModuleType, name: str, allowed_modules: frozenset, f
     on demand (numpy's imports ``numpy.testing`` or raises for removed names). Left out: names starting with
     ``_``, submodules outside ``allowed_modules`` and the deny-list ``forbidden`` (file I/O, ctypes, memmap,
     ``lib``, ``core``, ...): a refused function is replaced by a stub that reports ``forbidden_name`` when
-    called, a refused class, module or value is absent.
+    called, a refused class, module or value is absent. Members in ``replacements`` (keyed by ``(module,
+    name)``) are offered in place of the real ones (string-attribute gadgets such as functools.update_wrapper).
     """
     if name in memo:
         return memo[name]
@@ -214,6 +422,9 @@ def _make_proxy(real: types.ModuleType, name: str, allowed_modules: frozenset, f
     for attr, value in list(vars(real).items()):
         if type(attr) is not str or attr.startswith("_"):
             continue
+        if (name, attr) in replacements:
+            setattr(proxy, attr, replacements[(name, attr)])
+            continue
         if attr in forbidden:
             if callable(value) and not isinstance(value, (type, types.ModuleType)):
                 setattr(proxy, attr, _forbidden_builtin(f"{name}.{attr}"))
@@ -221,53 +432,54 @@ def _make_proxy(real: types.ModuleType, name: str, allowed_modules: frozenset, f
         if isinstance(value, types.ModuleType):
             sub = f"{name}.{attr}"
             if sub in allowed_modules:
-                setattr(proxy, attr, _make_proxy(value, sub, allowed_modules, forbidden, memo))
+                setattr(proxy, attr, _make_proxy(value, sub, allowed_modules, forbidden, memo, replacements))
             continue
         setattr(proxy, attr, value)
     return proxy
+
+
+def _restricted_import(name, globals=None, locals=None, fromlist=(), level=0):
+    """The program's ``__import__``: proxies of allowed modules only."""
+    if level == 0 and type(fromlist) is list and not fromlist and type(name) is str and name in _loaded \
+            and name not in _allowed:
+        # PyImport_Import, called by C code (numpy) while the program's frame is current: it ignores the
+        # return value and takes the module from sys.modules itself. A program imitating the call gets None.
+        # Most such look-ups (ndarray.min/max/sum/..., exception types) are cached by numpy during
+        # _warm_up_numpy() and never get here; the rest (numpy re-imports numpy.core._dtype for every
+        # str()/repr() of a dtype) only ever reach modules that are already loaded.
+        return None
+    if type(name) is not str or level != 0 or name not in _allowed or name not in _memo:
+        _refuse("forbidden_import", f"forbidden import: {str(name)[:80]!r} is not in the sandbox allow-list"
+                if level == 0 else "forbidden import: relative imports are not allowed")
+    if fromlist:
+        for item in fromlist:
+            if type(item) is not str or item == "*" or item.startswith("_") or item in _forbidden:
+                _refuse("forbidden_import", f"forbidden import: 'from {name} import {str(item)[:80]}'")
+        return _memo[name]
+    return _memo[name.split(".")[0]]
 
 
 def _build_guarded_builtins(allowed_modules: frozenset, forbidden_attrs: frozenset,
                             forbidden_builtins: list) -> dict:
     """The ``__builtins__`` dict the program runs with: safe builtins, stubs, and a restricted importer."""
     memo: dict = {}
+    replacements = _guarded_functions()
     for mod_name in sorted(allowed_modules, key=lambda m: m.count(".")):
         if mod_name in sys.modules:
-            _make_proxy(sys.modules[mod_name], mod_name, allowed_modules, forbidden_attrs, memo)
+            _make_proxy(sys.modules[mod_name], mod_name, allowed_modules, forbidden_attrs, memo, replacements)
             # An allowed submodule that its parent only offers lazily (not in the parent's __dict__) is still
             # reachable as an attribute of the parent's proxy.
             parent, _, child = mod_name.rpartition(".")
             if parent in memo and child not in vars(memo[parent]):
                 setattr(memo[parent], child, memo[mod_name])
 
-    def restricted_import(name, globals=None, locals=None, fromlist=(), level=0):
-        if level == 0 and type(fromlist) is list and not fromlist and name in sys.modules \
-                and name not in allowed_modules:
-            # PyImport_Import, called by C code (numpy) while the program's frame is current: it ignores the
-            # return value and takes the module from sys.modules itself. A program imitating the call gets None.
-            # Most such look-ups (ndarray.min/max/sum/..., exception types) are cached by numpy during
-            # _warm_up_numpy() and never get here; the rest (numpy re-imports numpy.core._dtype for every
-            # str()/repr() of a dtype) only ever reach modules that are already loaded.
-            return None
-        if level != 0 or name not in allowed_modules or name not in memo:
-            message = f"forbidden import: {name!r} is not in the sandbox allow-list" if level == 0 \
-                else "forbidden import: relative imports are not allowed"
-            _record("forbidden_import", message)
-            raise SandboxImportError(message)
-        if fromlist:
-            for item in fromlist:
-                if item == "*" or item.startswith("_") or item in forbidden_attrs:
-                    message = f"forbidden import: 'from {name} import {item}'"
-                    _record("forbidden_import", message)
-                    raise SandboxImportError(message)
-            return memo[name]
-        return memo[name.split(".")[0]]
-
     table = {n: getattr(builtins, n) for n in SAFE_BUILTINS if hasattr(builtins, n)}
+    table["type"] = replacements[("builtins", "type")]
     for n in forbidden_builtins:
         if n not in table:
             table[n] = _forbidden_builtin(n)
-    table["__import__"] = restricted_import
+    table["__import__"] = _isolate(_restricted_import, _loaded=frozenset(sys.modules), _allowed=allowed_modules,
+                                   _memo=memo, _forbidden=forbidden_attrs, _refuse=_guard_refuse)
     return table
 
 
@@ -287,8 +499,8 @@ class _CappedStream(io.TextIOBase):
         self._written += len(s)
         if self._written > self._cap:
             message = f"output too large: the program printed more than {self._cap // MB} MB"
-            if _STATE["violation"] is None and _STATE["phase"] == "program":
-                _STATE["violation"] = ("output_too_large", message)
+            if not _VIOLATIONS:
+                _VIOLATIONS.append(("output_too_large", message))
             raise OutputTooLarge(errno.EFBIG, message)
         self._target.write(s)
         return len(s)
@@ -419,6 +631,7 @@ def _warm_up_numpy() -> None:
 
 
 # --------------------------------------------------------------------------------------------------------
+# --------------------------------------------------------------------------------------------------------
 # Limits and privileges.
 # --------------------------------------------------------------------------------------------------------
 def _set_limits(cfg: dict) -> None:
@@ -435,7 +648,9 @@ def _set_limits(cfg: dict) -> None:
 
 
 def _drop_privileges(cfg: dict) -> None:
-    """When started as root, become an unprivileged user (nobody) for the rest of the run."""
+    """When started as real root (the unsafe mode without bubblewrap), become nobody for the rest of the run.
+
+    Inside bubblewrap the child already runs as an unprivileged user of its own user namespace."""
     if os.geteuid() != 0:
         return
     uid, gid = int(cfg["drop_uid"]), int(cfg["drop_gid"])
@@ -446,40 +661,42 @@ def _drop_privileges(cfg: dict) -> None:
         raise RuntimeError("could not drop root privileges")
 
 
-# Kernel-level system-call filter (seccomp), x86_64 only: refuses opening any file, creating processes,
-# executing programs, sockets, file-system changes and a few dangerous facilities. It cannot be undone by the
-# process. Numbers are from the x86_64 syscall table (arch/x86/entry/syscalls/syscall_64.tbl).
-_EPERM, _EACCES = 1, 13
-_X86_64_DENIED = {
-    # open, openat, openat2, creat: no file can be opened (read or write) once the program may run
-    2: _EACCES, 257: _EACCES, 437: _EACCES, 85: _EACCES,
-    # execve, execveat, fork, vfork, clone, clone3
-    59: _EPERM, 322: _EPERM, 57: _EPERM, 58: _EPERM, 56: _EPERM, 435: _EPERM,
-    # socket, socketpair, connect, bind, listen, accept, accept4
-    41: _EPERM, 53: _EPERM, 42: _EPERM, 49: _EPERM, 50: _EPERM, 43: _EPERM, 288: _EPERM,
-    # unlink(at), rename(at, at2), mkdir(at), rmdir, (sym)link(at), chmod family, chown family, truncate, mknod(at)
-    87: _EPERM, 263: _EPERM, 82: _EPERM, 264: _EPERM, 316: _EPERM, 83: _EPERM, 258: _EPERM, 84: _EPERM,
-    86: _EPERM, 265: _EPERM, 88: _EPERM, 266: _EPERM, 90: _EPERM, 91: _EPERM, 268: _EPERM, 92: _EPERM,
-    93: _EPERM, 94: _EPERM, 260: _EPERM, 76: _EPERM, 133: _EPERM, 259: _EPERM,
-    # ptrace, process_vm_readv/writev, kill, tkill, tgkill, mount, umount2, pivot_root, chroot, setns, unshare
-    101: _EPERM, 310: _EPERM, 311: _EPERM, 62: _EPERM, 200: _EPERM, 234: _EPERM, 165: _EPERM, 166: _EPERM,
-    155: _EPERM, 161: _EPERM, 308: _EPERM, 272: _EPERM,
-    # io_uring (would bypass this filter), bpf, perf_event_open, keyrings, open_by_handle_at, userfaultfd,
-    # modules, kexec, reboot
-    425: _EPERM, 426: _EPERM, 427: _EPERM, 321: _EPERM, 298: _EPERM, 250: _EPERM, 248: _EPERM, 249: _EPERM,
-    304: _EPERM, 323: _EPERM, 175: _EPERM, 313: _EPERM, 176: _EPERM, 246: _EPERM, 320: _EPERM, 169: _EPERM,
+# Kernel-level system-call filter (seccomp), an ALLOW-list, x86_64 only. Once the program may run, the process
+# needs memory management, writes to descriptors it already holds (stdout, stderr, the status and result
+# outputs), clocks, futexes, signal masks and exit; every other system call fails with EPERM (opening any
+# file, memfd_create, SysV/POSIX shared memory, pipes, sockets, fork/clone/exec, kill/tgkill/rt_sigqueueinfo,
+# pidfd_*, ptrace, setxattr, utimensat, ioctl, prctl, io_uring, bpf, ...), and a foreign system-call ABI
+# (i386, x32) kills the process. Numbers are from the x86_64 table (arch/x86/entry/syscalls/syscall_64.tbl).
+SECCOMP_ALLOWED_X86_64 = {
+    "write": 1, "close": 3, "fstat": 5, "lseek": 8, "mmap": 9, "mprotect": 10, "munmap": 11, "brk": 12,
+    "rt_sigaction": 13, "rt_sigprocmask": 14, "rt_sigreturn": 15, "writev": 20, "sched_yield": 24, "mremap": 25,
+    "madvise": 28, "nanosleep": 35, "getpid": 39, "exit": 60, "gettimeofday": 96, "sigaltstack": 131,
+    "gettid": 186, "time": 201, "futex": 202, "sched_getaffinity": 204, "restart_syscall": 219,
+    "clock_gettime": 228, "clock_getres": 229, "clock_nanosleep": 230, "exit_group": 231, "getrandom": 318,
 }
+_EPERM = 1
 _AUDIT_ARCH_X86_64 = 0xC000003E
+_X32_SYSCALL_BIT = 0x40000000
 
 
-def _install_seccomp() -> bool:
-    """Install the system-call filter; False where it is not supported (not x86_64 Linux).
+def seccomp_program() -> list:
+    """The classic-BPF allow-list as (code, jt, jf, k) instructions."""
+    ld_abs, jeq, jge, ret = 0x20, 0x15, 0x35, 0x06  # BPF_LD|BPF_W|BPF_ABS, BPF_JMP|BPF_JEQ|BPF_K, ..JGE.., BPF_RET
+    kill_process, allow, errno_ret = 0x80000000, 0x7FFF0000, 0x00050000
+    prog = [(ld_abs, 0, 0, 4), (jeq, 1, 0, _AUDIT_ARCH_X86_64), (ret, 0, 0, kill_process),  # arch: else kill
+            (ld_abs, 0, 0, 0), (jge, 0, 1, _X32_SYSCALL_BIT), (ret, 0, 0, kill_process)]  # x32 ABI: kill
+    for nr in sorted(SECCOMP_ALLOWED_X86_64.values()):
+        prog += [(jeq, 0, 1, nr), (ret, 0, 0, allow)]
+    prog.append((ret, 0, 0, errno_ret | _EPERM))
+    return prog
 
-    Raises OSError when the kernel refuses it on a supported machine (the run then fails closed)."""
+
+def _install_seccomp() -> None:
+    """Install the allow-list. Raises OSError where that is impossible (the run then fails closed)."""
     import platform
 
     if platform.machine() not in ("x86_64", "AMD64") or not sys.platform.startswith("linux"):
-        return False
+        raise OSError(errno.ENOSYS, f"no system-call allow-list for {platform.machine()} {sys.platform}")
     import ctypes
 
     class SockFilter(ctypes.Structure):
@@ -489,13 +706,7 @@ def _install_seccomp() -> bool:
     class SockFprog(ctypes.Structure):
         _fields_ = [("len", ctypes.c_ushort), ("filter", ctypes.POINTER(SockFilter))]
 
-    ld_abs, jeq, jge, ret = 0x20, 0x15, 0x35, 0x06  # BPF_LD|BPF_W|BPF_ABS, BPF_JMP|BPF_JEQ|BPF_K, ..JGE.., BPF_RET
-    kill, allow, errno_ret = 0x80000000, 0x7FFF0000, 0x00050000
-    prog = [(ld_abs, 0, 0, 4), (jeq, 1, 0, _AUDIT_ARCH_X86_64), (ret, 0, 0, kill),  # other ABIs: kill
-            (ld_abs, 0, 0, 0), (jge, 0, 1, 0x40000000), (ret, 0, 0, errno_ret | _EPERM)]  # x32 ABI: refuse
-    for nr, err in _X86_64_DENIED.items():
-        prog += [(jeq, 0, 1, nr), (ret, 0, 0, errno_ret | err)]
-    prog.append((ret, 0, 0, allow))
+    prog = seccomp_program()
     filters = (SockFilter * len(prog))(*[SockFilter(*ins) for ins in prog])
     fprog = SockFprog(len(prog), filters)
     libc = ctypes.CDLL(None, use_errno=True)
@@ -504,12 +715,17 @@ def _install_seccomp() -> bool:
         raise OSError(ctypes.get_errno(), "prctl(PR_SET_NO_NEW_PRIVS) failed")
     if libc.prctl(22, 2, ctypes.addressof(fprog), 0, 0) != 0:  # PR_SET_SECCOMP, SECCOMP_MODE_FILTER
         raise OSError(ctypes.get_errno(), "prctl(PR_SET_SECCOMP) failed")
-    return True
 
 
 # --------------------------------------------------------------------------------------------------------
-# Output.
+# Output. Nothing below calls code the program defined: values are read through C-level descriptors of the
+# built-in types (never through attributes a program class could override), and the run ends with os._exit.
 # --------------------------------------------------------------------------------------------------------
+_type_name = type.__dict__["__name__"].__get__
+_exc_traceback = BaseException.__dict__["__traceback__"].__get__
+_oserror_errno = OSError.__dict__["errno"].__get__
+
+
 def _write_fd(fd: int, data: bytes) -> None:
     """Write all of ``data`` to ``fd`` (no open() needed, so the audit hook is not involved)."""
     view = memoryview(data)
@@ -519,7 +735,7 @@ def _write_fd(fd: int, data: bytes) -> None:
 
 
 def _finish(status_fd: int, status: dict) -> None:
-    """Write the status file and leave at once (no finalisers of the program's objects run)."""
+    """Write the status report and leave at once (no finalisers of the program's objects run)."""
     try:
         _write_fd(status_fd, json.dumps(status).encode("utf-8", "replace"))
     finally:
@@ -529,16 +745,16 @@ def _finish(status_fd: int, status: dict) -> None:
 def _format_traceback(exc: BaseException, exc_text: str, code_lines: list, max_chars: int = 4000) -> str:
     """The program's traceback without the runner's own frames, trimmed from the top.
 
-    Only C-level attributes of traceback and frame objects are read here (no program code runs)."""
+    Only C-level attributes of traceback, frame and code objects are read here (no program code runs)."""
     entries = []
-    tb = exc.__traceback__
-    while tb is not None:
-        frame = tb.tb_frame
-        filename = frame.f_code.co_filename
+    tb = _exc_traceback(exc)
+    while type(tb) is types.TracebackType:
+        code = tb.tb_frame.f_code
+        filename = code.co_filename
         if filename != __file__:
             lineno = tb.tb_lineno
-            entry = f'  File "{filename}", line {lineno}, in {frame.f_code.co_name}'
-            if filename == PROGRAM_FILENAME and 1 <= lineno <= len(code_lines):
+            entry = f'  File "{filename}", line {lineno}, in {code.co_name}'
+            if filename == PROGRAM_FILENAME and type(lineno) is int and 1 <= lineno <= len(code_lines):
                 entry += "\n    " + code_lines[lineno - 1].strip()
             entries.append(entry)
         tb = tb.tb_next
@@ -550,13 +766,16 @@ def _format_traceback(exc: BaseException, exc_text: str, code_lines: list, max_c
 
 
 def _convert(result, max_triples: int, max_bytes: int) -> dict:
-    """Turn the program's return value into six float64 arrays, or raise :class:`_Finish`."""
+    """Turn the program's return value into six float64 arrays, or raise :class:`_Finish`.
+
+    Runs while the guards are on (``np.asarray`` may call the program's ``__array__`` or ``__len__``)."""
     if type(result) is not dict:
-        raise _Finish("bad_return", f"heuristic() returned {type(result).__name__}, expected a dict of six arrays")
-    keys = list(result.keys())
+        raise _Finish("bad_return", f"heuristic() returned {_type_name(type(result))}, expected a dict of six "
+                                    "arrays")
+    keys = list(dict.keys(result))
     if not all(type(k) is str for k in keys):
         raise _Finish("bad_return", "heuristic() returned a dict with non-string keys")
-    missing = [k for k in ARRAY_KEYS if k not in result]
+    missing = [k for k in ARRAY_KEYS if k not in keys]
     extra = [k for k in keys if k not in ARRAY_KEYS]
     if missing or extra:
         parts = []
@@ -569,9 +788,9 @@ def _convert(result, max_triples: int, max_bytes: int) -> dict:
     total = 0
     for k in ARRAY_KEYS:
         try:
-            a = np.asarray(result[k])
+            a = np.asarray(dict.__getitem__(result, k))
         except Exception as e:  # ragged lists, objects without __array__, ...
-            raise _Finish("bad_return", f"{k} is not convertible to a numeric array: {type(e).__name__}: {e}"[:500])
+            raise _Finish("bad_return", f"{k} is not convertible to a numeric array: {_type_name(type(e))}")
         if type(a) is not np.ndarray or a.dtype.kind not in "biuf":
             raise _Finish("bad_return", f"{k} is not a real numeric array (dtype {a.dtype})")
         total += a.size * 8
@@ -591,33 +810,35 @@ def _returned_keys(result) -> list | None:
     """The string keys of a returned dict (for the contract's template check), else None."""
     if type(result) is not dict:
         return None
-    return sorted(k[:60] for k in result if type(k) is str)[:20]
+    return sorted(str.__getitem__(k, slice(0, 60)) for k in dict.keys(result) if type(k) is str)[:20]
 
 
 def _constants(ns: dict) -> dict:
     """TASK / OBS_DIM / ACT_DIM as the program defined them (plain str/int values only)."""
     out = {}
     for name in ("TASK", "OBS_DIM", "ACT_DIM"):
-        v = ns.get(name)
+        v = dict.get(ns, name)
         if type(v) is str:
-            out[name] = v[:200]
-        elif type(v) is int and abs(v) < 10**9:
-            out[name] = v
+            out[name] = str.__getitem__(v, slice(0, 200))
+        elif type(v) is int and -10**9 < v < 10**9:
+            out[name] = int(v)
     return out
 
 
 def main(workdir: str) -> None:
-    """Run the program found in ``workdir`` and report through status.json / result.npz."""
+    """Run the program found in ``workdir`` and report through the status and result descriptors."""
     with open(os.path.join(workdir, "config.json"), encoding="utf-8") as fh:
         cfg = json.load(fh)
     with open(os.path.join(workdir, "program.py"), encoding="utf-8") as fh:
         code = fh.read()
     states = np.load(os.path.join(workdir, "states.npy"), allow_pickle=False)
-    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
-    status_fd = os.open(os.path.join(workdir, "status.json"), flags, 0o600)
-    result_fd = os.open(os.path.join(workdir, "result.npz"), flags, 0o600)
+    status_fd, result_fd = int(cfg["status_fd"]), int(cfg["result_fd"])
     guards = bool(cfg["runtime_guards"])
     code_lines = code.splitlines()
+    try:
+        compiled = compile(code, PROGRAM_FILENAME, "exec", dont_inherit=True)
+    except (SyntaxError, ValueError, RecursionError, MemoryError, OverflowError) as e:
+        _finish(status_fd, {"ok": False, "reason": "syntax_error", "message": f"{type(e).__name__}: {e}"[:2000]})
 
     try:
         _warm_up_numpy()
@@ -632,16 +853,24 @@ def main(workdir: str) -> None:
         reserve = bytearray(16 * MB)  # released on MemoryError so that the report can still be written
         _set_limits(cfg)
         _drop_privileges(cfg)
-        seccomp = _install_seccomp() if cfg.get("seccomp", True) else False
+        isolation = {"uid": os.getuid(), "pid": os.getpid(), "seccomp": bool(cfg["seccomp"])}
+        if cfg["seccomp"]:
+            _install_seccomp()
+        if guards:
+            trusted = frozenset({dataclasses.__file__, collections.__file__})
+            forbidden_names = frozenset(cfg["forbidden_attributes"]) | frozenset(cfg["forbidden_builtins"])
+            frame_files = trusted | {typing.__file__}
+            hook, permit_frames = _make_audit_hook(compiled, trusted, frame_files, forbidden_names)
+        else:
+            hook = permit_frames = None
     except Exception as e:
         _finish(status_fd, {"ok": False, "reason": "internal_error",
-                            "message": f"sandbox setup failed: {type(e).__name__}: {e}"})
+                            "message": f"sandbox setup failed: {type(e).__name__}: {e}"[:2000]})
 
-    isolation = {"uid": os.getuid(), "seccomp": seccomp}
     for name in [m for m in sys.modules if m == "ctypes" or m.startswith("ctypes.") or m == "_ctypes"]:
         sys.modules.pop(name, None)
     if guards:
-        sys.addaudithook(_audit_hook)
+        sys.addaudithook(hook)
         warnings.showwarning = _show_warning
         sys.stdout = _CappedStream(sys.stdout, cfg["max_output_bytes"])
         sys.stderr = _CappedStream(sys.stderr, cfg["max_output_bytes"])
@@ -650,21 +879,15 @@ def main(workdir: str) -> None:
     failure = None
     exc_holder = exc_text = None
     arrays = returned = None
-    _STATE["phase"] = "program"
     try:
-        try:
-            compiled = compile(code, PROGRAM_FILENAME, "exec", dont_inherit=True)
-        except (SyntaxError, ValueError) as e:
-            raise _Finish("syntax_error", f"{type(e).__name__}: {e}")
         exec(compiled, ns)
-        fn = ns.get("heuristic")
-        if not callable(fn):
+        fn = dict.get(ns, "heuristic")
+        if type(fn) is not types.FunctionType:
             raise _Finish("missing_function", "the program defines no function heuristic(states, rng) at module "
                                               "level")
         result = fn(states.copy(), rng)
         returned = _returned_keys(result)
         arrays = _convert(result, int(cfg["max_triples"]), int(cfg["max_output_bytes"]))
-        del result, fn
     except _Finish as f:
         failure = (f.reason, f.message)
     except MemoryError:
@@ -673,33 +896,38 @@ def main(workdir: str) -> None:
                                    "(MemoryError)")
     except BaseException as e:  # noqa: BLE001 - anything the program raises, SystemExit included
         exc_holder = e
-        try:  # str() of a program-defined exception runs program code: do it while the guards are strict
+        try:  # str() of a program-defined exception runs program code: do it while the program phase lasts
             exc_text = "".join(traceback.format_exception_only(type(e), e)).rstrip()[-2000:]
         except BaseException:  # noqa: BLE001
-            exc_text = f"{type(e).__name__}: <unprintable exception>"
+            exc_text = None
+        if type(exc_text) is not str:
+            exc_text = f"{_type_name(type(e))}: <unprintable exception>"
+    # From here on no program code is called (and the guards stay as they are): a program that managed to run
+    # code now anyway (a finaliser, say) still meets the same audit hook and system-call filter.
     constants = _constants(ns)
-    ns.clear()
-    gc.collect()
-    _STATE["phase"] = "report"
 
-    violation = _STATE["violation"]
-    if violation is not None:
-        message = violation[1]
-        if exc_holder is not None and not isinstance(exc_holder, (SandboxViolation, SandboxImportError,
-                                                                  OutputTooLarge)):
+    if _VIOLATIONS:
+        reason, message = _VIOLATIONS[0]
+        if exc_holder is not None and not issubclass(type(exc_holder), (SandboxViolation, SandboxImportError,
+                                                                        OutputTooLarge)):
             message += " (the program caught the refusal and went on; it then raised " \
-                       f"{type(exc_holder).__name__})"
-        _finish(status_fd, {"ok": False, "reason": violation[0], "message": message, "constants": constants})
+                       f"{_type_name(type(exc_holder))})"
+        _finish(status_fd, {"ok": False, "reason": reason, "message": message, "constants": constants})
     if exc_holder is not None:
-        if isinstance(exc_holder, OSError) and exc_holder.errno == errno.EFBIG:
-            failure = ("output_too_large", f"output file size limit reached: {exc_holder}")
-        elif isinstance(exc_holder, OSError) and exc_holder.errno in (errno.EAGAIN, errno.EPERM, errno.EACCES):
+        err = _oserror_errno(exc_holder) if issubclass(type(exc_holder), OSError) else None
+        if permit_frames is not None:
+            permit_frames(True)
+        try:
+            tb_text = _format_traceback(exc_holder, exc_text, code_lines)
+        except Exception:  # noqa: BLE001 - a traceback this code cannot read: report without it
+            tb_text = exc_text
+        if err == errno.EFBIG:
+            failure = ("output_too_large", f"output file size limit reached: {exc_text}")
+        elif err in (errno.EAGAIN, errno.EPERM, errno.EACCES):
             failure = ("runtime_error", "the operating system refused an operation (the sandbox allows no files, "
-                                        "processes or sockets):\n" + _format_traceback(exc_holder, exc_text,
-                                                                                       code_lines))
+                                        "processes or sockets):\n" + tb_text)
         else:
-            failure = ("runtime_error", _format_traceback(exc_holder, exc_text, code_lines))
-        exc_holder = None
+            failure = ("runtime_error", tb_text)
     if failure is not None:
         _finish(status_fd, {"ok": False, "reason": failure[0], "message": failure[1], "constants": constants,
                             "returned_keys": returned})
@@ -721,5 +949,5 @@ if __name__ == "__main__":
     try:
         main(sys.argv[1])
     except BaseException as e:  # noqa: BLE001 - report anything rather than die silently
-        sys.stderr.write(f"sandbox child failed: {type(e).__name__}: {e}\n")
+        sys.stderr.write(f"sandbox child failed: {type(e).__name__}\n")
         os._exit(3)

@@ -57,6 +57,7 @@ import math
 import os
 import platform
 import pwd
+import re
 import shutil
 import signal
 import subprocess
@@ -98,7 +99,11 @@ REASONS: dict[str, str] = {
     "invalid_set": "run_heuristic only: the arrays do not form a valid HeuristicSet for the task "
                    "(shapes, action bounds, Q signs)",
     "crashed": "the child process died abnormally (a signal such as SIGSEGV, or exit without a report)",
-    "internal_error": "the sandbox itself failed (could not start the child, unreadable report)",
+    "internal_error": "the sandbox itself failed (could not start the child) or the child's report was "
+                      "unreadable or malformed (a forged or oversized status, a result file that is not six "
+                      "float64 arrays)",
+    "isolation_unavailable": "the OS sandbox (bubblewrap) is missing or does not work here, so no untrusted "
+                             "program is run; the message says what to install (or pass --unsafe-no-os-sandbox)",
 }
 
 #: Modules (and submodules) a program may import.
@@ -217,11 +222,36 @@ def _attribute_problem(attr: str) -> Optional[str]:
     return None
 
 
-class _StaticChecker(ast.NodeVisitor):
-    """Collects :class:`Violation` objects for imports, names and attributes."""
+#: Dunder methods a program's classes may define: the ordinary protocol methods. Everything else (``__del__``,
+#: ``__class__``, ``__getattr__``, ``__getattribute__``, ``__instancecheck__``, ``__subclasscheck__``,
+#: ``__init_subclass__``, ``__set_name__``, ``__reduce__``, ``__array_ufunc__``, descriptors, ...) runs at
+#: times the program does not choose - in library code, or after it returned - and is refused. The child
+#: enforces the same list at run time for classes made by ``type()`` and ``dataclasses``.
+ALLOWED_DUNDER_METHODS: frozenset[str] = frozenset({
+    "__init__", "__post_init__", "__repr__", "__str__", "__format__", "__len__", "__iter__", "__next__",
+    "__reversed__", "__contains__", "__getitem__", "__setitem__", "__delitem__", "__call__", "__bool__",
+    "__hash__", "__eq__", "__ne__", "__lt__", "__le__", "__gt__", "__ge__", "__neg__", "__pos__", "__abs__",
+    "__invert__", "__float__", "__int__", "__index__", "__round__", "__enter__", "__exit__",
+    *(f"__{p}{op}__" for op in ("add", "sub", "mul", "matmul", "truediv", "floordiv", "mod", "pow", "and", "or",
+                                "xor", "lshift", "rshift") for p in ("", "r", "i")),
+})
+#: A format field that reaches an attribute or key starting with "_" (``"{0.__globals__}"``, ``"{x[_y]}"``).
+_FORMAT_FIELD_TO_PRIVATE = re.compile(r"\{[^{}]*?(?:\.|\[)\s*_")
+
+
+class _StaticChecker:
+    """Collects :class:`Violation` objects for imports, names, attributes and definitions.
+
+    The walk is iterative (:func:`ast.walk`), so no program is too deeply nested to be checked."""
 
     def __init__(self) -> None:
         self.violations: list[Violation] = []
+
+    def run(self, tree: ast.AST) -> None:
+        for node in ast.walk(tree):
+            method = getattr(self, f"visit_{type(node).__name__}", None)
+            if method is not None:
+                method(node)
 
     def _add(self, reason: str, node: ast.AST, message: str) -> None:
         self.violations.append(Violation(reason, getattr(node, "lineno", 0), message))
@@ -231,7 +261,6 @@ class _StaticChecker(ast.NodeVisitor):
             if not _module_allowed(alias.name):
                 self._add("forbidden_import", node, f"import of {alias.name!r} (allowed: numpy, math, random, "
                                                     "itertools, functools, collections, dataclasses, typing)")
-        self.generic_visit(node)
 
     def visit_ImportFrom(self, node: ast.ImportFrom) -> None:
         module = node.module or ""
@@ -249,7 +278,6 @@ class _StaticChecker(ast.NodeVisitor):
             problem = _attribute_problem(alias.name)
             if problem:
                 self._add("forbidden_import", node, f"'from {module} import {alias.name}': {problem}")
-        self.generic_visit(node)
 
     def visit_Name(self, node: ast.Name) -> None:
         name = node.id
@@ -257,36 +285,46 @@ class _StaticChecker(ast.NodeVisitor):
             self._add("forbidden_name", node, f"name {name!r} (not available in the sandbox)")
         elif name.startswith("__") and name not in ALLOWED_DUNDER_NAMES:
             self._add("forbidden_name", node, f"name {name!r} (dunder names are not allowed)")
-        self.generic_visit(node)
 
     def visit_Attribute(self, node: ast.Attribute) -> None:
         problem = _attribute_problem(node.attr)
         if problem:
             self._add("forbidden_name", node, problem)
-        self.generic_visit(node)
 
     def visit_MatchClass(self, node: ast.AST) -> None:  # ``case C(__class__=x)`` reads attributes too
         for attr in getattr(node, "kwd_attrs", []):
             problem = _attribute_problem(attr)
             if problem:
                 self._add("forbidden_name", node, f"match pattern on {problem}")
-        self.generic_visit(node)
+
+    def visit_Constant(self, node: ast.Constant) -> None:
+        if isinstance(node.value, str) and _FORMAT_FIELD_TO_PRIVATE.search(node.value):
+            self._add("forbidden_name", node, "a format string whose field reaches an attribute or key starting "
+                                              "with '_' (str.format reads attributes by name)")
 
     def _check_def_name(self, node: ast.AST, name: str) -> None:
         if name in FORBIDDEN_BUILTINS:
             self._add("forbidden_name", node, f"definition of {name!r} (shadows a forbidden builtin)")
+        elif name.startswith("__") and name.endswith("__") and name not in ALLOWED_DUNDER_METHODS:
+            self._add("forbidden_name", node, f"definition of the special method {name!r} (only ordinary "
+                                              "protocol methods such as __init__, __repr__, __len__, __eq__ and "
+                                              "arithmetic may be defined)")
 
     def visit_FunctionDef(self, node: ast.FunctionDef) -> None:
         self._check_def_name(node, node.name)
-        self.generic_visit(node)
 
     visit_AsyncFunctionDef = visit_FunctionDef
+
+    def visit_ClassDef(self, node: ast.ClassDef) -> None:
+        self._check_def_name(node, node.name)
+        for kw in node.keywords:
+            self._add("forbidden_name", node, f"class keyword {kw.arg or '**'!r} (metaclasses and class keywords "
+                                              "are not allowed)")
 
     def visit_Global(self, node: ast.Global) -> None:
         for name in node.names:
             if name.startswith("__"):
                 self._add("forbidden_name", node, f"global declaration of {name!r}")
-        self.generic_visit(node)
 
 
 def _parse(code: str) -> ast.Module:
@@ -299,10 +337,10 @@ def _parse(code: str) -> ast.Module:
         return ast.parse(code, filename="<heuristic>")
     except SyntaxError as e:
         where = f"line {e.lineno}" + (f", column {e.offset}" if e.offset else "")
-        text = f": {e.text.strip()}" if e.text else ""
-        raise SandboxError("syntax_error", f"{e.msg} ({where}){text}") from None
-    except (ValueError, RecursionError, MemoryError) as e:  # NUL bytes, absurd nesting
-        raise SandboxError("syntax_error", f"{type(e).__name__}: {e}") from None
+        text = f": {_printable(e.text.strip(), 200)}" if e.text else ""
+        raise SandboxError("syntax_error", f"{_printable(e.msg, 300)} ({where}){text}") from None
+    except Exception as e:  # noqa: BLE001 - NUL bytes (ValueError), absurd nesting (RecursionError), MemoryError
+        raise SandboxError("syntax_error", f"{type(e).__name__}: {_printable(e, 300)}") from None
 
 
 def static_violations(code: str) -> list[Violation]:
@@ -313,10 +351,7 @@ def static_violations(code: str) -> list[Violation]:
     """
     tree = _parse(code)
     checker = _StaticChecker()
-    try:
-        checker.visit(tree)
-    except RecursionError:
-        raise SandboxError("syntax_error", "the program is nested too deeply to be analysed") from None
+    checker.run(tree)
     return sorted(checker.violations, key=lambda v: v.lineno)
 
 
@@ -336,6 +371,23 @@ def check_static(code: str) -> None:
 # ----------------------------------------------------------------------------------------------------------
 # Isolation tools available here
 # ----------------------------------------------------------------------------------------------------------
+#: Set this environment variable to 1 to run programs WITHOUT the bubblewrap OS sandbox (namespaces and a
+#: minimal read-only root). The child's system-call allow-list, rlimits and Python guards still apply, but a
+#: program that gets past them sees the whole file system the calling user can read. The CLI's
+#: ``--unsafe-no-os-sandbox`` flag sets it.
+UNSAFE_ENV = "QSHAPING_UNSAFE_NO_OS_SANDBOX"
+#: What to install when bubblewrap is missing.
+INSTALL_HINT = "install bubblewrap (Debian/Ubuntu: `sudo apt-get install -y bubblewrap`; Fedora: `sudo dnf " \
+               "install bubblewrap`)"
+_SEARCH_PATH = "/usr/bin:/bin:/usr/sbin:/sbin:/usr/local/bin"
+_SANDBOX_WORKDIR = "/qshaping-sandbox"
+
+
+def unsafe_no_os_sandbox() -> bool:
+    """Whether the user asked to run without bubblewrap (``QSHAPING_UNSAFE_NO_OS_SANDBOX=1``)."""
+    return os.environ.get(UNSAFE_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
 def _works(cmd: list[str]) -> bool:
     try:
         return subprocess.run(cmd + ["true"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
@@ -345,14 +397,13 @@ def _works(cmd: list[str]) -> bool:
 
 
 @functools.lru_cache(maxsize=1)
-def _wrapper_prefix() -> tuple[str, ...]:
-    """``setpriv --no-new-privs`` and ``unshare --net`` (or its user-namespace variant), where they work."""
+def _legacy_prefix() -> tuple[str, ...]:
+    """Unsafe mode only: ``setpriv --no-new-privs`` and ``unshare --net`` where those tools work."""
     prefix: list[str] = []
-    setpriv = shutil.which("setpriv", path="/usr/bin:/bin:/usr/sbin:/sbin")
+    setpriv = shutil.which("setpriv", path=_SEARCH_PATH)
     if setpriv and _works([setpriv, "--no-new-privs"]):
-        prefix.append(setpriv)
-        prefix.append("--no-new-privs")
-    unshare = shutil.which("unshare", path="/usr/bin:/bin:/usr/sbin:/sbin")
+        prefix += [setpriv, "--no-new-privs"]
+    unshare = shutil.which("unshare", path=_SEARCH_PATH)
     if unshare:
         for variant in ([unshare, "--net"], [unshare, "--net", "--map-current-user"]):
             if _works(variant):
@@ -361,16 +412,161 @@ def _wrapper_prefix() -> tuple[str, ...]:
     return tuple(prefix)
 
 
-def isolation_info() -> dict[str, bool]:
-    """Which OS-level isolation the child gets here: network namespace, no_new_privs, seccomp filter, uid drop.
+def _seccomp_supported() -> bool:
+    return sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")
 
-    ``seccomp`` says whether the filter is supported on this architecture (x86_64 Linux); the child installs
-    it after dropping privileges and reports a failure to do so as ``internal_error``."""
-    prefix = _wrapper_prefix()
-    return {"network_namespace": any(p.endswith("unshare") for p in prefix),
-            "no_new_privs": "--no-new-privs" in prefix,
-            "seccomp": sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64"),
-            "drops_root": os.geteuid() == 0}
+
+def _mirror(path: str, ops: dict[str, tuple[str, ...]], depth: int = 0) -> None:
+    """Add the bubblewrap operations that make ``path`` resolve inside the sandbox as it does here.
+
+    Each symbolic link met on the way (``/lib64``, ``.venv/bin/python -> python3``, ...) is recreated as a
+    link, and the file or folder it ends at is bound read-only at its real path."""
+    if depth > 40:
+        raise OSError(f"too many symbolic links resolving {path}")
+    current = "/"
+    parts = Path(os.path.abspath(path)).parts[1:]
+    for i, part in enumerate(parts):
+        nxt = os.path.join(current, part)
+        if os.path.islink(nxt):
+            target = os.readlink(nxt)
+            ops.setdefault(nxt, ("--symlink", target, nxt))
+            _mirror(os.path.join(os.path.dirname(nxt), target, *parts[i + 1:]), ops, depth + 1)
+            return
+        current = nxt
+    if not os.path.exists(current):
+        return
+    ops.setdefault(current, ("--ro-bind", current, current))
+
+
+def _shared_libraries(files: list[str]) -> list[str]:
+    """The shared libraries (and the dynamic loader) ``files`` need, as ``ldd`` lists them."""
+    ldd = shutil.which("ldd", path=_SEARCH_PATH)
+    if ldd is None:
+        raise OSError("ldd (from libc-bin) is needed to find the interpreter's libraries")
+    found: set[str] = set()
+    for start in range(0, len(files), 64):
+        try:
+            out = subprocess.run([ldd, *files[start:start + 64]], capture_output=True, text=True, timeout=60,
+                                 env={"PATH": "/usr/bin:/bin", "LC_ALL": "C"}).stdout
+        except (OSError, subprocess.SubprocessError) as e:
+            raise OSError(f"ldd failed: {e}") from None
+        for line in out.splitlines():
+            line = line.strip()
+            path = line.split("=>", 1)[1].strip().split(" (")[0] if "=>" in line else line.split(" (")[0]
+            if path.startswith("/"):
+                found.add(path)
+    return sorted(found)
+
+
+@functools.lru_cache(maxsize=1)
+def _bwrap_plan() -> tuple[Optional[tuple[str, ...]], str, str]:
+    """``(bwrap arguments up to the command, version, "")`` when bubblewrap works here, else ``(None, "", why)``.
+
+    The arguments give the child new user, PID, IPC, UTS, cgroup and network namespaces, a read-only root
+    holding only the interpreter, the shared libraries it and numpy load, the standard library, numpy and the
+    child script (no /proc, no /dev, no writable mount), ``--die-with-parent``, ``--new-session``, no
+    capabilities and uid/gid 65534. The per-run work folder is bound read-only at :data:`_SANDBOX_WORKDIR`."""
+    if not sys.platform.startswith("linux"):
+        return None, "", f"bubblewrap needs Linux (this is {sys.platform})"
+    bwrap = shutil.which("bwrap", path=_SEARCH_PATH)
+    if bwrap is None:
+        return None, "", "bubblewrap (bwrap) is not installed"
+    try:
+        version = subprocess.run([bwrap, "--version"], capture_output=True, text=True, timeout=10).stdout.strip()
+        np_dir = Path(np.__file__).resolve().parent
+        stdlib = Path(os.__file__).resolve().parent
+        dynloads = [Path(p).resolve() for p in sys.path if p.endswith("lib-dynload") and os.path.isdir(p)]
+        elf = [os.path.realpath(sys.executable)]
+        for folder in (*dynloads, np_dir, np_dir.parent / "numpy.libs"):
+            if folder.is_dir():
+                elf += [str(p) for p in folder.rglob("*.so*") if p.is_file()]
+        ops: dict[str, tuple[str, ...]] = {}
+        for path in [sys.executable, *elf[:1], *_shared_libraries(elf), str(stdlib), *map(str, dynloads),
+                     str(Path(np.__file__).parent), str(Path(np.__file__).parent.parent / "numpy.libs"),
+                     str(_CHILD_SCRIPT)]:
+            _mirror(path, ops)
+        if sys.prefix != sys.base_prefix:
+            _mirror(os.path.join(sys.prefix, "pyvenv.cfg"), ops)
+    except OSError as e:
+        return None, "", f"could not prepare the sandbox's root: {e}"
+    # Parents before children; a path already inside a bound folder needs no operation of its own.
+    bound_dirs = [d for d, op in ops.items() if op[0] == "--ro-bind" and os.path.isdir(d)]
+    args = [bwrap, "--unshare-user", "--unshare-pid", "--unshare-ipc", "--unshare-uts", "--unshare-net",
+            "--unshare-cgroup-try", "--uid", "65534", "--gid", "65534", "--hostname", "sandbox",
+            "--die-with-parent", "--new-session", "--cap-drop", "ALL"]
+    for dest in sorted(ops, key=lambda d: (d.count("/"), d)):
+        if any(dest != d and dest.startswith(d.rstrip("/") + "/") for d in bound_dirs):
+            continue
+        args += ops[dest]
+    site = stdlib / "site-packages"
+    if site.is_dir() and str(np_dir.parent) != str(site):  # the base interpreter's packages stay out of sight
+        args += ["--tmpfs", str(site), "--remount-ro", str(site)]
+    args += ["--dir", _SANDBOX_WORKDIR, "--remount-ro", "/", "--chdir", _SANDBOX_WORKDIR]
+    with_userns_off = args[:1] + ["--disable-userns"] + args[1:]
+    for candidate in (with_userns_off, args):
+        probe = candidate[:-2] + ["--chdir", "/", sys.executable, "-I", "-B", "-c", "import numpy"]
+        try:
+            result = subprocess.run(probe, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60,
+                                    env=_child_env(_SANDBOX_WORKDIR))
+        except (OSError, subprocess.SubprocessError) as e:
+            return None, version, f"bubblewrap could not be started: {e}"
+        if result.returncode == 0:
+            return tuple(candidate), version, ""
+        why = (result.stderr.strip().splitlines() or [f"exit status {result.returncode}"])[-1][:300]
+    return None, version, f"bubblewrap does not work here ({_printable(why)}); user namespaces may be disabled " \
+                          "(sysctl kernel.unprivileged_userns_clone / user.max_user_namespaces, or an AppArmor " \
+                          "restriction)"
+
+
+def isolation_info() -> dict[str, Any]:
+    """Which isolation a sandboxed program gets here; recorded with every heuristic set and printed by
+    ``qshaping heuristics check``.
+
+    Keys: ``os_sandbox`` ("bubblewrap", "none (unsafe)" or "unavailable"), ``available`` (whether untrusted
+    programs run at all), ``problem`` (why not, with what to install), ``bubblewrap`` (its version),
+    ``namespaces``, ``read_only_root``, ``seccomp`` (the system-call allow-list is enforced), ``memory`` (how
+    memory is capped), ``network_namespace``, ``drops_root`` and ``unsafe_no_os_sandbox``."""
+    unsafe = unsafe_no_os_sandbox()
+    seccomp = _seccomp_supported()
+    info: dict[str, Any] = {"unsafe_no_os_sandbox": unsafe, "seccomp": seccomp,
+                            "memory": "RLIMIT_AS; memfd_create, SysV and POSIX shared memory and every file open "
+                                      "refused by the system-call allow-list; no writable mount"}
+    if unsafe:
+        prefix = _legacy_prefix()
+        info.update(os_sandbox="none (unsafe)", available=True, problem=None, bubblewrap=None,
+                    namespaces=["net"] if any(p.endswith("unshare") for p in prefix) else [],
+                    read_only_root=False, network_namespace=any(p.endswith("unshare") for p in prefix),
+                    drops_root=os.geteuid() == 0)
+        if not seccomp:
+            info["memory"] = "RLIMIT_AS only (no system-call filter on this platform)"
+        return info
+    plan, version, why = _bwrap_plan()
+    if plan is not None and not seccomp:
+        plan, why = None, f"no system-call allow-list for {platform.machine()} (x86_64 Linux only)"
+    if plan is None:
+        info.update(os_sandbox="unavailable", available=False, bubblewrap=version or None, namespaces=[],
+                    read_only_root=False, network_namespace=False, drops_root=False,
+                    problem=f"{why}; untrusted heuristic programs are refused until it works: {INSTALL_HINT}, or "
+                            f"accept running without it with --unsafe-no-os-sandbox ({UNSAFE_ENV}=1)")
+        return info
+    info.update(os_sandbox="bubblewrap", available=True, problem=None, bubblewrap=version,
+                namespaces=["user", "pid", "ipc", "uts", "net", "mount", "cgroup"], read_only_root=True,
+                network_namespace=True, drops_root=True, disable_userns="--disable-userns" in plan)
+    return info
+
+
+def describe_isolation(info: Optional[dict[str, Any]] = None) -> str:
+    """One line for people: the isolation in force (or why programs are refused)."""
+    info = isolation_info() if info is None else info
+    sc = "seccomp allow-list" if info["seccomp"] else "NO system-call filter"
+    if info["os_sandbox"] == "bubblewrap":
+        return f"isolation: {info['bubblewrap']} ({', '.join(info['namespaces'])} namespaces, read-only minimal " \
+               f"root), {sc}, rlimits"
+    if info["os_sandbox"] == "none (unsafe)":
+        return f"isolation: NO OS sandbox (--unsafe-no-os-sandbox): {sc}, rlimits" + \
+               (", network namespace" if info["network_namespace"] else "") + \
+               (", uid drop to nobody" if info["drops_root"] else "") + " only"
+    return f"isolation: unavailable - {info['problem']}"
 
 
 def _nobody() -> tuple[int, int]:
@@ -389,6 +585,17 @@ def _child_env(workdir: str) -> dict[str, str]:
     }
 
 
+_CONTROL = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u200b-\u200f\u2028-\u202e\u2066-\u2069\ufeff]")
+
+
+def _printable(text: Any, limit: int = 6000) -> str:
+    """``text`` (from the child: untrusted) trimmed to ``limit`` characters with control characters escaped.
+
+    Newlines and tabs stay; every other C0/C1 control character (ESC of terminal escape sequences included),
+    DEL and the Unicode bidirectional and zero-width format characters become ``\\xNN`` / ``\\uNNNN``."""
+    s = text if type(text) is str else str(text)
+    s = s[:limit]
+    return _CONTROL.sub(lambda m: ascii(m.group(0))[1:-1], s)
 # ----------------------------------------------------------------------------------------------------------
 # Running
 # ----------------------------------------------------------------------------------------------------------
@@ -483,10 +690,70 @@ def _validate_states(states: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+#: Largest status report accepted from the child (its message is capped at a few thousand characters).
+MAX_STATUS_BYTES = 64 * 1024
+_STATUS_KEYS = frozenset({"ok", "reason", "message", "constants", "returned_keys", "isolation"})
+_CHILD_REASONS = frozenset(REASONS) - {"invalid_set", "non_finite", "isolation_unavailable", "timeout"}
+
+
+def _parse_status(raw: bytes) -> dict[str, Any]:
+    """The child's status report, checked against its schema; raises ``ValueError`` naming what is wrong.
+
+    Returns ``{"ok": bool, "reason": str|None, "message": str, "constants": {...}, "returned_keys": list|None}``
+    with every string escaped (:func:`_printable`), so nothing from the child reaches a terminal raw."""
+    if len(raw) > MAX_STATUS_BYTES:
+        raise ValueError(f"the status report has more than {MAX_STATUS_BYTES} bytes")
+    try:
+        status = json.loads(raw.decode("utf-8"))
+    except (ValueError, RecursionError, MemoryError) as e:  # UnicodeDecodeError and JSONDecodeError included
+        raise ValueError(f"the status report is not JSON ({type(e).__name__})") from None
+    if type(status) is not dict or not set(status) <= _STATUS_KEYS or type(status.get("ok")) is not bool:
+        raise ValueError("the status report does not have the expected fields")
+    out: dict[str, Any] = {"ok": status["ok"], "reason": None, "message": "", "constants": {},
+                           "returned_keys": None}
+    if not status["ok"]:
+        reason, message = status.get("reason"), status.get("message", "")
+        if type(reason) is not str or reason not in _CHILD_REASONS or type(message) is not str:
+            raise ValueError("the status report has no valid reason and message")
+        out["reason"], out["message"] = reason, _printable(message)
+    constants = status.get("constants", {})
+    if type(constants) is not dict:
+        raise ValueError("constants is not an object")
+    for k, v in constants.items():
+        if k not in ("TASK", "OBS_DIM", "ACT_DIM") or not ((type(v) is str and len(v) <= 200)
+                                                          or (type(v) is int and abs(v) < 10**9)):
+            raise ValueError("constants holds an unexpected entry")
+        out["constants"][k] = _printable(v, 200) if type(v) is str else v
+    keys = status.get("returned_keys")
+    if keys is not None:
+        if type(keys) is not list or len(keys) > 20 or not all(type(k) is str and len(k) <= 60 for k in keys):
+            raise ValueError("returned_keys is not a short list of short strings")
+        out["returned_keys"] = [_printable(k, 60) for k in keys]
+    isolation = status.get("isolation")
+    if isolation is not None and (type(isolation) is not dict or not all(
+            type(k) is str and type(v) in (bool, int) for k, v in isolation.items())):
+        raise ValueError("isolation is not a flat object")
+    return out
+
+
+def _plan_isolation(skip_seccomp: bool) -> tuple[tuple[str, ...], bool, Optional[SandboxError]]:
+    """``(command prefix, inside bubblewrap, refusal)`` for one run, following :func:`isolation_info`."""
+    if unsafe_no_os_sandbox():
+        return _legacy_prefix(), False, None
+    plan, _, why = _bwrap_plan()
+    if plan is None or not _seccomp_supported():
+        return (), False, SandboxError("isolation_unavailable", isolation_info()["problem"])
+    return plan, True, None
+
+
 def _execute(code: str, states: np.ndarray, seed: int, limits: SandboxLimits, *, reject_non_finite: bool,
              skip_static_check: bool = False, skip_runtime_guards: bool = False,
              skip_seccomp: bool = False) -> _Outcome:
-    """Run the program and return everything it produced; never raises SandboxError (it is in ``error``)."""
+    """Run the program and return everything it produced; never raises SandboxError (it is in ``error``).
+
+    Anything unexpected while reading the child's outputs also ends as an ``internal_error`` outcome: the
+    only exceptions that leave are ``ValueError`` / ``TypeError`` for a caller's bad ``states``, ``seed`` or
+    ``code`` type."""
     states = _validate_states(states)
     seed = int(seed)
     if seed < 0:
@@ -498,73 +765,92 @@ def _execute(code: str, states: np.ndarray, seed: int, limits: SandboxLimits, *,
             check_static(code)
     except SandboxError as e:
         return _Outcome(error=e)
+    prefix, in_bwrap, refusal = _plan_isolation(skip_seccomp)
+    if refusal is not None:
+        return _Outcome(error=refusal)
 
     workdir = Path(tempfile.mkdtemp(prefix="qshaping-sandbox-"))
     started = time.monotonic()
     try:
-        uid, gid = _nobody()
+        try:
+            return _run_child(code, states, seed, limits, workdir, prefix, in_bwrap, started,
+                              reject_non_finite=reject_non_finite, guards=not skip_runtime_guards,
+                              seccomp=not skip_seccomp and _seccomp_supported())
+        except Exception as e:  # noqa: BLE001 - whatever the child left behind, the caller gets a refusal
+            return _Outcome(error=SandboxError("internal_error", f"the sandbox failed: {type(e).__name__}: "
+                                                                 f"{_printable(e, 300)}"),
+                            wall_seconds=time.monotonic() - started)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _run_child(code: str, states: np.ndarray, seed: int, limits: SandboxLimits, workdir: Path,
+               prefix: tuple[str, ...], in_bwrap: bool, started: float, *, reject_non_finite: bool, guards: bool,
+               seccomp: bool) -> _Outcome:
+    """Start the child in ``workdir`` (under ``prefix``), wait for it and validate what it reports."""
+    uid, gid = _nobody()
+    status_path, result_path = workdir / "status.json", workdir / "result.npz"
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0)
+    status_fd = os.open(status_path, flags, 0o600)
+    result_fd = os.open(result_path, flags, 0o600)
+    try:
         config = {
             "seed": seed, "cpu_seconds": float(limits.cpu_seconds), "memory_bytes": int(limits.memory_mb) * _MB,
             "max_output_bytes": int(limits.max_output_mb) * _MB, "max_triples": int(limits.max_triples),
-            "runtime_guards": not skip_runtime_guards, "seccomp": not skip_seccomp, "drop_uid": uid, "drop_gid": gid,
+            "runtime_guards": guards, "seccomp": seccomp, "drop_uid": uid, "drop_gid": gid,
+            "status_fd": status_fd, "result_fd": result_fd,
             "allowed_modules": sorted(ALLOWED_MODULES), "forbidden_attributes": sorted(FORBIDDEN_ATTRIBUTES),
             "forbidden_builtins": sorted(FORBIDDEN_BUILTINS),
         }
         (workdir / "config.json").write_text(json.dumps(config), encoding="utf-8")
         (workdir / "program.py").write_text(code, encoding="utf-8")
         np.save(workdir / "states.npy", states, allow_pickle=False)
-        cmd = [*_wrapper_prefix(), sys.executable, "-I", "-B", str(_CHILD_SCRIPT), str(workdir)]
+        child_dir = _SANDBOX_WORKDIR if in_bwrap else str(workdir)
+        bind = ("--ro-bind", str(workdir), _SANDBOX_WORKDIR) if in_bwrap else ()
+        # bwrap's options end with "--chdir DIR"; the work folder's bind goes before them.
+        cmd = [*prefix[:-2], *bind, *prefix[-2:]] if in_bwrap else list(prefix)
+        cmd += [sys.executable, "-I", "-B", str(_CHILD_SCRIPT), child_dir]
         with open(workdir / "stdout.txt", "wb") as out_fh, open(workdir / "stderr.txt", "wb") as err_fh:
             try:
-                proc = subprocess.Popen(cmd, cwd=workdir, env=_child_env(str(workdir)), stdin=subprocess.DEVNULL,
-                                        stdout=out_fh, stderr=err_fh, close_fds=True, start_new_session=True)
+                proc = subprocess.Popen(cmd, cwd=workdir, env=_child_env(child_dir), stdin=subprocess.DEVNULL,
+                                        stdout=out_fh, stderr=err_fh, close_fds=True, start_new_session=True,
+                                        pass_fds=(status_fd, result_fd))
             except OSError as e:
                 return _Outcome(error=SandboxError("internal_error", f"could not start the sandbox child: {e}"))
-        rc, killed_by_us, cpu = _wait(proc, limits.wall_seconds)
-        wall = time.monotonic() - started
-        stderr_tail = _read_capped(workdir / "stderr.txt", _STDERR_TAIL, tail=True).decode("utf-8", "replace")
-        status = _read_status(workdir / "status.json")
-        constants = status.get("constants") if isinstance(status, dict) else None
-        constants = {k: v for k, v in (constants or {}).items()
-                     if k in ("TASK", "OBS_DIM", "ACT_DIM") and type(v) in (str, int)}
-        keys = status.get("returned_keys") if isinstance(status, dict) else None
-        keys = [str(k)[:60] for k in keys][:20] if isinstance(keys, list) else None
-        outcome = _Outcome(constants=constants, returned_keys=keys, wall_seconds=wall, cpu_seconds=cpu)
-        if killed_by_us or not isinstance(status, dict):
-            outcome.error = _classify_death(rc, killed_by_us, cpu, limits, stderr_tail.strip()[-1000:])
-            return outcome
-        if not status.get("ok"):
-            reason = status.get("reason")
-            message = str(status.get("message", ""))[:6000]
-            if reason not in REASONS or reason in ("invalid_set", "non_finite"):
-                reason, message = "internal_error", f"unexpected report from the child: {str(reason)[:50]}"
-            outcome.error = SandboxError(reason, message)
-            return outcome
-        try:
-            arrays = _load_result(workdir / "result.npz", limits)
-        except SandboxError as e:
-            outcome.error = e
-            return outcome
-        if reject_non_finite:
-            bad = [k for k in ARRAY_KEYS if not np.all(np.isfinite(arrays[k]))]
-            if bad:
-                outcome.error = SandboxError("non_finite", f"NaN or inf in {', '.join(bad)}")
-                return outcome
-        outcome.arrays = arrays
-        return outcome
     finally:
-        shutil.rmtree(workdir, ignore_errors=True)
-
-
-def _read_status(path: Path) -> Optional[dict]:
-    raw = _read_capped(path, 1_000_000)
-    if not raw:
-        return None
+        os.close(status_fd)
+        os.close(result_fd)
+    rc, killed_by_us, cpu = _wait(proc, limits.wall_seconds)
+    if in_bwrap and rc > 128:  # bubblewrap reports a child killed by signal N as exit status 128 + N
+        rc = -(rc - 128)
+    wall = time.monotonic() - started
+    stderr_tail = _printable(_read_capped(workdir / "stderr.txt", _STDERR_TAIL, tail=True).decode("utf-8", "replace"))
+    raw = _read_capped(status_path, MAX_STATUS_BYTES + 1)
+    outcome = _Outcome(wall_seconds=wall, cpu_seconds=cpu)
+    if killed_by_us or not raw:
+        outcome.error = _classify_death(rc, killed_by_us, cpu, limits, stderr_tail.strip()[-1000:])
+        return outcome
     try:
-        status = json.loads(raw.decode("utf-8", "replace"))
-    except ValueError:
-        return None
-    return status if isinstance(status, dict) else None
+        status = _parse_status(raw)
+    except ValueError as e:
+        outcome.error = SandboxError("internal_error", f"malformed report from the sandboxed program: {e}")
+        return outcome
+    outcome.constants, outcome.returned_keys = status["constants"], status["returned_keys"]
+    if not status["ok"]:
+        outcome.error = SandboxError(status["reason"], status["message"])
+        return outcome
+    try:
+        arrays = _load_result(result_path, limits)
+    except SandboxError as e:
+        outcome.error = e
+        return outcome
+    if reject_non_finite:
+        bad = [k for k in ARRAY_KEYS if not np.all(np.isfinite(arrays[k]))]
+        if bad:
+            outcome.error = SandboxError("non_finite", f"NaN or inf in {', '.join(bad)}")
+            return outcome
+    outcome.arrays = arrays
+    return outcome
 
 
 def _wait(proc: subprocess.Popen, wall_seconds: float) -> tuple[int, bool, float]:
