@@ -319,21 +319,32 @@ def test_run_heuristic_builds_a_validated_set(outside):
     assert len(hs.provenance["code_sha256"]) == 64
 
 
-def test_child_runs_unprivileged_in_a_fresh_folder_with_a_small_environment(outside):
-    # Both guard layers off so that the program may look at its own process; only the OS layer remains.
+def test_child_runs_unprivileged_in_a_minimal_read_only_root(outside):
+    # Both guard layers and the system-call filter off, so that the program may look around: only bubblewrap's
+    # namespaces, the minimal read-only root and the rlimits remain.
     code = program("""
-        import os
+        import os, sys
         def heuristic(states, rng):
-            facts = [os.getuid(), len(os.environ), "qshaping-sandbox-" in os.getcwd(),
-                     os.environ.get("OMP_NUM_THREADS") == "1", "PYTHONPATH" in os.environ]
+            try:
+                open("probe.txt", "w")
+                wrote = 1
+            except OSError:
+                wrote = 0
+            facts = [os.getuid(), len(os.environ), os.getcwd() == "/qshaping-sandbox",
+                     os.environ.get("OMP_NUM_THREADS") == "1", "PYTHONPATH" in os.environ,
+                     os.path.exists("/etc/passwd"), os.path.exists("/home"), os.path.exists("/proc/self"),
+                     os.uname().nodename == "sandbox", os.getpid() < 10, wrote]
             q = np.array(facts, dtype=float) + 1.0
-            return dict(good_states=np.zeros((5, 3)), good_actions=np.zeros((5, 1)), good_q=q,
+            return dict(good_states=np.zeros((11, 3)), good_actions=np.zeros((11, 1)), good_q=q,
                         bad_states=np.zeros((0, 3)), bad_actions=np.zeros((0, 1)), bad_q=np.zeros(0))
         """)
-    uid, n_env, fresh_dir, omp, pythonpath = run_program(code, STATES, 0, FAST, **NO_GUARDS_NO_SECCOMP)["good_q"] - 1.0
-    if ROOT:
-        assert uid != 0, "the child kept root privileges"
-    assert n_env <= 12 and fresh_dir == 1 and omp == 1 and pythonpath == 0
+    (uid, n_env, workdir, omp, pythonpath, passwd, home, proc, hostname, small_pid,
+     wrote) = run_program(code, STATES, 0, FAST, **NO_GUARDS_NO_SECCOMP)["good_q"] - 1.0
+    assert uid != 0, "the child runs as root"
+    assert n_env <= 12 and workdir == 1 and omp == 1 and pythonpath == 0
+    assert (passwd, home, proc) == (0, 0, 0), "the sandbox's root holds more than the interpreter and numpy"
+    assert hostname == 1 and small_pid == 1, "UTS or PID namespace is shared with the host"
+    assert wrote == 0, "the work folder is writable"
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -407,6 +418,7 @@ def test_fork_bomb_is_stopped_by_seccomp(outside):
     assert "Operation not permitted" in err.message
 
 
+@pytest.mark.skipif(not ROOT, reason="RLIMIT_NPROC binds the host user nobody that a root caller's child becomes")
 def test_fork_bomb_is_stopped_by_rlimit_nproc(outside):
     # Static check, run-time guards and seccomp off: only RLIMIT_NPROC (after the uid drop when root) stands.
     err = expect("runtime_error", program(FORK_BOMB), **NO_GUARDS_NO_SECCOMP)
@@ -540,10 +552,10 @@ def test_writing_outside_is_refused_by_seccomp(outside):
     assert "PermissionError" in err.message
 
 
-@pytest.mark.skipif(not ROOT, reason="without seccomp, the OS-level write protection is the uid drop (root only)")
-def test_writing_outside_is_refused_by_the_uid_drop(outside):
+def test_writing_outside_is_impossible_in_the_minimal_root(outside):
+    # Without the system-call filter the open() happens, but the folder does not exist in the sandbox.
     err = expect("runtime_error", outside.fill(program(WRITE_OUTSIDE)), **NO_GUARDS_NO_SECCOMP)
-    assert "PermissionError" in err.message
+    assert "FileNotFoundError" in err.message or "Read-only file system" in err.message
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -600,14 +612,15 @@ def test_sockets_are_refused_at_run_time(outside):
     assert not listener.connected
 
 
-def _socket_attempt(**switches) -> None:
+def _socket_attempt(**switches) -> SandboxError:
     listener = Listener()
     try:
-        with pytest.raises(SandboxError):
+        with pytest.raises(SandboxError) as info:
             run_program(program(SOCKET_PROGRAM.replace("PORT", str(listener.port))), STATES, 0, FAST, **switches)
     finally:
         listener.close()
     assert not listener.connected
+    return info.value
 
 
 @needs_seccomp
@@ -617,21 +630,14 @@ def test_sockets_are_refused_by_seccomp(outside):
 
 @pytest.mark.skipif(not isolation_info()["network_namespace"], reason="unshare --net does not work here")
 def test_sockets_cannot_reach_the_host_from_the_network_namespace(outside):
-    _socket_attempt(**NO_GUARDS_NO_SECCOMP)
+    err = _socket_attempt(**NO_GUARDS_NO_SECCOMP)
+    if not ROOT:  # as root the child is nobody by then and cannot read the socket module at all
+        assert "ModuleNotFoundError" not in err.message
 
 
-@pytest.mark.skipif(not isolation_info()["network_namespace"], reason="unshare --net does not work here")
-def test_the_child_sees_only_a_loopback_interface(outside):
-    code = program("""
-        def heuristic(states, rng):
-            with open("/proc/self/net/dev") as fh:
-                names = [line.split(":")[0].strip() for line in fh.readlines()[2:]]
-            q = np.array([len(names), names == ["lo"]], dtype=float) + 1.0
-            return dict(good_states=np.zeros((2, 3)), good_actions=np.zeros((2, 1)), good_q=q,
-                        bad_states=np.zeros((0, 3)), bad_actions=np.zeros((0, 1)), bad_q=np.zeros(0))
-        """)
-    n_interfaces, only_lo = run_program(code, STATES, 0, FAST, **NO_GUARDS_NO_SECCOMP)["good_q"] - 1.0
-    assert (n_interfaces, only_lo) == (1, 1)
+# The network namespace itself (one loopback interface, no route to the host) is checked on bubblewrap's own
+# configuration in tests/test_hostile.py: a child started by root cannot even load the socket module once it is
+# nobody, so the program-level attempt above stops earlier.
 
 
 # ------------------------------------------------------------------------------------------------------------

@@ -462,10 +462,13 @@ def _shared_libraries(files: list[str]) -> list[str]:
 def _bwrap_plan() -> tuple[Optional[tuple[str, ...]], str, str]:
     """``(bwrap arguments up to the command, version, "")`` when bubblewrap works here, else ``(None, "", why)``.
 
-    The arguments give the child new user, PID, IPC, UTS, cgroup and network namespaces, a read-only root
+    The arguments give the child new PID, IPC, UTS, mount, cgroup and network namespaces, a read-only root
     holding only the interpreter, the shared libraries it and numpy load, the standard library, numpy and the
-    child script (no /proc, no /dev, no writable mount), ``--die-with-parent``, ``--new-session``, no
-    capabilities and uid/gid 65534. The per-run work folder is bound read-only at :data:`_SANDBOX_WORKDIR`."""
+    child script (no /proc, no /dev, no writable mount), ``--die-with-parent`` and ``--new-session``. Started
+    by an ordinary user it also gets a new user namespace (uid/gid 65534 inside, no capabilities, no further
+    user namespaces); started by root it gets no user namespace - that would leave it host root - but only
+    CAP_SETUID/CAP_SETGID, with which it becomes the host's user nobody before the program runs. The per-run
+    work folder is bound read-only at :data:`_SANDBOX_WORKDIR`."""
     if not sys.platform.startswith("linux"):
         return None, "", f"bubblewrap needs Linux (this is {sys.platform})"
     bwrap = shutil.which("bwrap", path=_SEARCH_PATH)
@@ -491,9 +494,14 @@ def _bwrap_plan() -> tuple[Optional[tuple[str, ...]], str, str]:
         return None, "", f"could not prepare the sandbox's root: {e}"
     # Parents before children; a path already inside a bound folder needs no operation of its own.
     bound_dirs = [d for d, op in ops.items() if op[0] == "--ro-bind" and os.path.isdir(d)]
-    args = [bwrap, "--unshare-user", "--unshare-pid", "--unshare-ipc", "--unshare-uts", "--unshare-net",
-            "--unshare-cgroup-try", "--uid", "65534", "--gid", "65534", "--hostname", "sandbox",
-            "--die-with-parent", "--new-session", "--cap-drop", "ALL"]
+    if os.geteuid() == 0:
+        # Real root: no user namespace (it would map the child to host root); the child keeps only CAP_SETUID and
+        # CAP_SETGID, and uses them after its imports to become the host's unprivileged user nobody.
+        identity = ["--cap-drop", "ALL", "--cap-add", "CAP_SETUID", "--cap-add", "CAP_SETGID"]
+    else:
+        identity = ["--unshare-user", "--uid", "65534", "--gid", "65534", "--cap-drop", "ALL"]
+    args = [bwrap, *identity, "--unshare-pid", "--unshare-ipc", "--unshare-uts", "--unshare-net",
+            "--unshare-cgroup-try", "--hostname", "sandbox", "--die-with-parent", "--new-session"]
     for dest in sorted(ops, key=lambda d: (d.count("/"), d)):
         if any(dest != d and dest.startswith(d.rstrip("/") + "/") for d in bound_dirs):
             continue
@@ -502,8 +510,8 @@ def _bwrap_plan() -> tuple[Optional[tuple[str, ...]], str, str]:
     if site.is_dir() and str(np_dir.parent) != str(site):  # the base interpreter's packages stay out of sight
         args += ["--tmpfs", str(site), "--remount-ro", str(site)]
     args += ["--dir", _SANDBOX_WORKDIR, "--remount-ro", "/", "--chdir", _SANDBOX_WORKDIR]
-    with_userns_off = args[:1] + ["--disable-userns"] + args[1:]
-    for candidate in (with_userns_off, args):
+    candidates = [args] if os.geteuid() == 0 else [args[:1] + ["--disable-userns"] + args[1:], args]
+    for candidate in candidates:
         probe = candidate[:-2] + ["--chdir", "/", sys.executable, "-I", "-B", "-c", "import numpy"]
         try:
             result = subprocess.run(probe, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60,
@@ -549,9 +557,13 @@ def isolation_info() -> dict[str, Any]:
                     problem=f"{why}; untrusted heuristic programs are refused until it works: {INSTALL_HINT}, or "
                             f"accept running without it with --unsafe-no-os-sandbox ({UNSAFE_ENV}=1)")
         return info
+    root = os.geteuid() == 0
     info.update(os_sandbox="bubblewrap", available=True, problem=None, bubblewrap=version,
-                namespaces=["user", "pid", "ipc", "uts", "net", "mount", "cgroup"], read_only_root=True,
-                network_namespace=True, drops_root=True, disable_userns="--disable-userns" in plan)
+                namespaces=(["user"] if not root else []) + ["pid", "ipc", "uts", "net", "mount", "cgroup"],
+                read_only_root=True, network_namespace=True, drops_root=root,
+                child_user="host user nobody (the caller is root)" if root else
+                "uid 65534 in its own user namespace (the caller's uid outside)",
+                disable_userns="--disable-userns" in plan)
     return info
 
 
