@@ -42,6 +42,7 @@ import os
 import random
 import resource
 import sys
+import time
 import traceback
 import types
 import warnings
@@ -735,8 +736,10 @@ def _write_fd(fd: int, data: bytes) -> None:
 
 
 def _finish(status_fd: int, status: dict) -> None:
-    """Write the status report and leave at once (no finalisers of the program's objects run)."""
+    """Write the status report (with this process's CPU time) and leave at once (no finalisers of the program's
+    objects run)."""
     try:
+        status["cpu_seconds"] = round(time.process_time(), 4)
         _write_fd(status_fd, json.dumps(status).encode("utf-8", "replace"))
     finally:
         os._exit(0)

@@ -3,7 +3,8 @@
 * ``prompt --task T``: print the full request an LLM gets.
 * ``generate --task T --heuristic SPEC [--samples K] [--retries R] [--out DIR]``: obtain programs (with feedback
   retries), record everything in DIR (default ``runs/heuristics/<task>-<spec>-<time>``), print the outcome.
-* ``check PATH --task T``: the contract report of a program file (exit status 1 when it fails).
+* ``check PATH --task T [--unsafe-no-os-sandbox]``: the isolation in force, then the contract report of a
+  program file (exit status 1 when it fails, 2 when bubblewrap is missing - the message says what to install).
 * ``evaluate --provider SPEC --task T --samples 10 [--out DIR]``: the paper's Table 1 for one provider.
 
 States come from :func:`~qshaping.heuristics.pipeline.sample_states` (a short seeded random rollout). Exit
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import re
 import sys
 from datetime import datetime
@@ -29,7 +31,8 @@ from qshaping.heuristics.providers import SPEC_HELP, Provider, ProviderError, pa
 from qshaping.heuristics.providers.base import code_from_source
 from qshaping.tasks.base import TaskError
 
-__all__ = ["main_for_tests", "provider_from_args", "register", "sample_states"]
+__all__ = ["add_unsafe_option", "apply_unsafe_flag", "main_for_tests", "provider_from_args", "register",
+           "sample_states"]
 
 Command = Callable[[argparse.Namespace], int]
 
@@ -115,12 +118,39 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def apply_unsafe_flag(args: argparse.Namespace) -> None:
+    """``--unsafe-no-os-sandbox``: run programs without bubblewrap for the rest of this process (it sets
+    ``QSHAPING_UNSAFE_NO_OS_SANDBOX=1``, which every sandboxed run reads, and warns on stderr)."""
+    from qshaping.heuristics.sandbox import UNSAFE_ENV
+
+    if getattr(args, "unsafe_no_os_sandbox", False):
+        os.environ[UNSAFE_ENV] = "1"
+        print("warning: --unsafe-no-os-sandbox: heuristic programs run WITHOUT the OS sandbox (no namespaces, no "
+              "minimal root); a program that gets past the Python guards can read what this user can read",
+              file=sys.stderr)
+
+
+def add_unsafe_option(p: argparse.ArgumentParser) -> None:
+    """The ``--unsafe-no-os-sandbox`` flag (see :func:`apply_unsafe_flag`)."""
+    p.add_argument("--unsafe-no-os-sandbox", action="store_true",
+                   help="run untrusted programs without bubblewrap (namespaces, minimal read-only root); the "
+                        "system-call allow-list, rlimits and Python guards still apply. Only where bubblewrap "
+                        "cannot be installed, on a machine you can afford to lose")
+
+
 @_user_errors
 def cmd_check(args: argparse.Namespace) -> int:
-    """Print the contract report of a program file; exit 1 when it fails."""
+    """Print the isolation in force and the contract report of a program file; exit 1 when it fails, 2 when
+    the OS sandbox is unavailable (with what to install)."""
     from qshaping.heuristics.contract import check_program
+    from qshaping.heuristics.sandbox import describe_isolation, isolation_info
 
+    apply_unsafe_flag(args)
     task = _task(args)
+    info = isolation_info()
+    if not info["available"]:
+        print(f"error: {info['problem']}", file=sys.stderr)
+        return 2
     path = Path(args.path)
     if not path.is_file():
         raise FileNotFoundError(f"no such heuristic program file: {path}")
@@ -129,7 +159,11 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(f"error: {path}: {why}", file=sys.stderr)
         return 1
     report = check_program(code, task, sample_states(task, args.states, args.seed), seed=args.seed)
-    print(json.dumps(report.to_dict(), indent=2) if args.json else report.format())
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        print(describe_isolation(info))
+        print(report.format())
     return 0 if report.passed else 1
 
 
@@ -214,7 +248,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]",
     p = sub.add_parser("check", help="check a heuristic program file against the contract")
     p.add_argument("path", help="the program (.py)")
     _add_task_options(p)
-    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--json", action="store_true", help="print the report as JSON (its 'isolation' field says "
+                                                       "which isolation ran)")
+    add_unsafe_option(p)
     p.set_defaults(fn=cmd_check)
 
     p = sub.add_parser("evaluate", help="Table 1: %% of samples passing each check, for one provider")

@@ -32,7 +32,8 @@ from typing import Any, Optional
 import numpy as np
 
 from qshaping.heuristics.heuristic_set import ARRAY_KEYS, HeuristicSet, HeuristicSetError
-from qshaping.heuristics.sandbox import SandboxError, SandboxLimits, _execute, _Outcome, _parse, _validate_states
+from qshaping.heuristics.sandbox import (SandboxError, SandboxLimits, _execute, _Outcome, _parse, _validate_states,
+                                        isolation_record)
 from qshaping.heuristics.template import TEMPLATE_VERSION
 
 __all__ = ["CHECK_NAMES", "CheckResult", "ContractReport", "check_program"]
@@ -72,6 +73,7 @@ class ContractReport:
     task_id: str = ""
     sandbox_reason: Optional[str] = None
     wall_seconds: Optional[float] = None
+    isolation: Optional[dict[str, Any]] = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able summary (no arrays)."""
@@ -85,6 +87,7 @@ class ContractReport:
             "n_bad": hs.n_bad if hs is not None else None,
             "wall_seconds": None if self.wall_seconds is None else round(float(self.wall_seconds), 3),
             "template_version": TEMPLATE_VERSION,
+            "isolation": self.isolation,
         }
 
     def format(self) -> str:
@@ -150,18 +153,18 @@ def _signature_problem(fn: ast.AST) -> Optional[str]:
 
 
 def _own_returns(fn: ast.AST) -> list[ast.Return]:
-    """Return statements of ``fn`` itself (not of nested functions, lambdas or classes)."""
+    """Return statements of ``fn`` itself (not of nested functions, lambdas or classes), in source order.
+
+    Iterative (an explicit stack), so an expression of any depth cannot overflow the recursion limit."""
     found: list[ast.Return] = []
-
-    def walk(node: ast.AST) -> None:
-        for child in ast.iter_child_nodes(node):
-            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda, ast.ClassDef)):
-                continue
-            if isinstance(child, ast.Return):
-                found.append(child)
-            walk(child)
-
-    walk(fn)
+    stack = list(reversed(list(ast.iter_child_nodes(fn))))
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda, ast.ClassDef)):
+            continue
+        if isinstance(node, ast.Return):
+            found.append(node)
+        stack.extend(reversed(list(ast.iter_child_nodes(node))))
     return found
 
 
@@ -390,7 +393,9 @@ def check_program(code: str, task: Any, states: np.ndarray, seed: int = 0,
                   limits: SandboxLimits = SandboxLimits()) -> ContractReport:
     """Decide the five checks for ``code`` on ``task`` (running it once in the sandbox with ``states``).
 
-    Never raises for anything the program does; ``ValueError`` only for a non-2-D ``states``.
+    Never raises for anything the program does (a forged or malformed report from the sandbox is a failed
+    ``bug_free`` check with reason ``internal_error``); ``ValueError`` only for a non-2-D ``states``. The
+    report and the heuristic set's provenance record the isolation in force (``isolation``).
     """
     states = _validate_states(states)
     low, high = (np.asarray(b, dtype=np.float64) for b in task.action_bounds())
@@ -415,7 +420,8 @@ def check_program(code: str, task: Any, states: np.ndarray, seed: int = 0,
     if outcome.arrays is not None:
         provenance = {"kind": "heuristic_program", "task": task.id, "seed": int(seed),
                       "code_sha256": hashlib.sha256(code.encode("utf-8")).hexdigest(),
-                      "template_version": TEMPLATE_VERSION, "n_states": int(np.asarray(states).shape[0])}
+                      "template_version": TEMPLATE_VERSION, "n_states": int(np.asarray(states).shape[0]),
+                      "isolation": isolation_record()}
         try:
             heuristic_set = HeuristicSet.from_arrays(outcome.arrays, task.obs_dim, task.act_dim, low, high,
                                                      provenance=provenance, bound_tol=BOUND_TOL)
@@ -424,4 +430,5 @@ def check_program(code: str, task: Any, states: np.ndarray, seed: int = 0,
     passed = all(c.passed for c in checks.values()) and heuristic_set is not None
     return ContractReport(checks=checks, passed=passed, heuristic_set=heuristic_set, task_id=str(task.id),
                           sandbox_reason=outcome.error.reason if outcome.error is not None else None,
-                          wall_seconds=outcome.wall_seconds if tree is not None else None)
+                          wall_seconds=outcome.wall_seconds if tree is not None else None,
+                          isolation=isolation_record())

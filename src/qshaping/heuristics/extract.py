@@ -23,7 +23,12 @@ import re
 import textwrap
 from dataclasses import dataclass
 
-__all__ = ["NoCodeError", "extract_code"]
+__all__ = ["MAX_PROGRAM_CHARS", "MAX_REPLY_CHARS", "NoCodeError", "extract_code"]
+
+#: Longest program text accepted (the sandbox's ``MAX_CODE_CHARS``); nothing longer is parsed here.
+MAX_PROGRAM_CHARS = 200_000
+#: Longest reply accepted (prose and reasoning around the program included); checked before any regex or parse.
+MAX_REPLY_CHARS = 2_000_000
 
 
 class NoCodeError(ValueError):
@@ -92,10 +97,14 @@ def _fenced_blocks(text: str) -> list[_Block]:
 
 
 def _is_real_module(text: str) -> bool:
-    """True when ``text`` parses as Python and has at least one statement that is not a bare expression."""
+    """True when ``text`` parses as Python and has at least one statement that is not a bare expression.
+
+    A text longer than :data:`MAX_PROGRAM_CHARS` is not parsed at all (False)."""
+    if len(text) > MAX_PROGRAM_CHARS:
+        return False
     try:
         tree = ast.parse(text)
-    except (SyntaxError, ValueError, RecursionError, MemoryError):
+    except Exception:  # noqa: BLE001 - SyntaxError, ValueError (NUL bytes), RecursionError, MemoryError, ...
         return False
     return any(not isinstance(node, ast.Expr) for node in tree.body)
 
@@ -133,10 +142,13 @@ def extract_code(reply: str) -> str:
     """The program in an LLM reply (normalised: ``\\n`` line ends, trailing newline).
 
     Raises:
-        NoCodeError: the reply (after dropping reasoning) holds no code, e.g. prose only.
+        NoCodeError: the reply (after dropping reasoning) holds no code, e.g. prose only, or is longer than
+            :data:`MAX_REPLY_CHARS`.
     """
     if not isinstance(reply, str):
         raise TypeError(f"reply must be a str, got {type(reply).__name__}")
+    if len(reply) > MAX_REPLY_CHARS:
+        raise NoCodeError(f"the reply has {len(reply)} characters, more than {MAX_REPLY_CHARS}; not searched for code")
     text = reply.replace("\r\n", "\n").replace("\r", "\n").lstrip("\ufeff")
     had_text = bool(text.strip())
     text = _drop_thinking(text)

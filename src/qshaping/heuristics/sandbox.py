@@ -71,11 +71,13 @@ from typing import Any, Optional
 
 import numpy as np
 
+from qshaping.heuristics.extract import MAX_PROGRAM_CHARS
 from qshaping.heuristics.heuristic_set import ARRAY_KEYS, HeuristicSet, HeuristicSetError
 
 __all__ = [
-    "ALLOWED_MODULES", "REASONS", "SandboxError", "SandboxLimits", "Violation", "check_static", "isolation_info",
-    "run_heuristic", "run_program", "static_violations",
+    "ALLOWED_MODULES", "INSTALL_HINT", "REASONS", "UNSAFE_ENV", "SandboxError", "SandboxLimits", "Violation",
+    "check_static", "describe_isolation", "isolation_info", "isolation_record", "run_heuristic", "run_program",
+    "static_violations", "unsafe_no_os_sandbox",
 ]
 
 #: Every reason code a :class:`SandboxError` can carry, with its meaning.
@@ -148,8 +150,8 @@ FORBIDDEN_ATTRIBUTES: frozenset[str] = frozenset({
 ALLOWED_DUNDER_ATTRIBUTES: frozenset[str] = frozenset({"__init__", "__name__", "__qualname__", "__doc__"})
 #: Dunder names (identifiers) a program may use.
 ALLOWED_DUNDER_NAMES: frozenset[str] = frozenset({"__name__"})
-#: Longest program text accepted.
-MAX_CODE_CHARS = 200_000
+#: Longest program text accepted (checked before it is parsed).
+MAX_CODE_CHARS = MAX_PROGRAM_CHARS
 
 _CHILD_SCRIPT = Path(__file__).with_name("_sandbox_child.py")
 _MB = 1024 * 1024
@@ -567,13 +569,21 @@ def isolation_info() -> dict[str, Any]:
     return info
 
 
+def isolation_record() -> dict[str, Any]:
+    """The short, JSON-able form of :func:`isolation_info` stored with each heuristic set and contract report
+    (``os_sandbox``, ``bubblewrap``, ``namespaces``, ``seccomp``, ``child_user``, ``unsafe_no_os_sandbox``)."""
+    info = isolation_info()
+    keys = ("os_sandbox", "bubblewrap", "namespaces", "seccomp", "child_user", "unsafe_no_os_sandbox")
+    return {k: info.get(k) for k in keys}
+
+
 def describe_isolation(info: Optional[dict[str, Any]] = None) -> str:
     """One line for people: the isolation in force (or why programs are refused)."""
     info = isolation_info() if info is None else info
     sc = "seccomp allow-list" if info["seccomp"] else "NO system-call filter"
     if info["os_sandbox"] == "bubblewrap":
         return f"isolation: {info['bubblewrap']} ({', '.join(info['namespaces'])} namespaces, read-only minimal " \
-               f"root), {sc}, rlimits"
+               f"root, the program runs as {info['child_user']}), {sc}, rlimits"
     if info["os_sandbox"] == "none (unsafe)":
         return f"isolation: NO OS sandbox (--unsafe-no-os-sandbox): {sc}, rlimits" + \
                (", network namespace" if info["network_namespace"] else "") + \
@@ -704,7 +714,7 @@ def _validate_states(states: np.ndarray) -> np.ndarray:
 
 #: Largest status report accepted from the child (its message is capped at a few thousand characters).
 MAX_STATUS_BYTES = 64 * 1024
-_STATUS_KEYS = frozenset({"ok", "reason", "message", "constants", "returned_keys", "isolation"})
+_STATUS_KEYS = frozenset({"ok", "reason", "message", "constants", "returned_keys", "isolation", "cpu_seconds"})
 _CHILD_REASONS = frozenset(REASONS) - {"invalid_set", "non_finite", "isolation_unavailable", "timeout"}
 
 
@@ -722,7 +732,11 @@ def _parse_status(raw: bytes) -> dict[str, Any]:
     if type(status) is not dict or not set(status) <= _STATUS_KEYS or type(status.get("ok")) is not bool:
         raise ValueError("the status report does not have the expected fields")
     out: dict[str, Any] = {"ok": status["ok"], "reason": None, "message": "", "constants": {},
-                           "returned_keys": None}
+                           "returned_keys": None, "cpu_seconds": 0.0}
+    cpu = status.get("cpu_seconds", 0.0)
+    if type(cpu) not in (int, float) or not (0.0 <= cpu < 1e6):
+        raise ValueError("cpu_seconds is not a plausible number of seconds")
+    out["cpu_seconds"] = float(cpu)
     if not status["ok"]:
         reason, message = status.get("reason"), status.get("message", "")
         if type(reason) is not str or reason not in _CHILD_REASONS or type(message) is not str:
@@ -848,6 +862,9 @@ def _run_child(code: str, states: np.ndarray, seed: int, limits: SandboxLimits, 
         outcome.error = SandboxError("internal_error", f"malformed report from the sandboxed program: {e}")
         return outcome
     outcome.constants, outcome.returned_keys = status["constants"], status["returned_keys"]
+    # Inside bubblewrap the program is a grandchild whose CPU time wait4() may not see; the child's own figure
+    # is only shown, never used to decide anything.
+    outcome.cpu_seconds = max(cpu, status["cpu_seconds"])
     if not status["ok"]:
         outcome.error = SandboxError(status["reason"], status["message"])
         return outcome
@@ -945,6 +962,11 @@ def run_heuristic(code: str, task: Any, states: np.ndarray, seed: int,
                   limits: SandboxLimits = SandboxLimits()) -> HeuristicSet:
     """Run a program in the sandbox and validate its arrays for ``task`` into a :class:`HeuristicSet`.
 
+    The set's provenance records the isolation the program ran under (``provenance["isolation"]``, see
+    :func:`isolation_record`). Every way the program can fail raises :class:`SandboxError` (training turns it
+    into a ``RunError``); ``isolation_unavailable`` means bubblewrap is missing and the message says what to
+    install.
+
     :class:`~qshaping.heuristics.heuristic_set.HeuristicSetError` (wrong shapes, actions out of bounds,
     wrong Q signs, no good triple) is re-raised as ``SandboxError("invalid_set", ...)``. The |Q| <= 10 *
     q_scale rule is the contract checker's (:func:`qshaping.heuristics.contract.check_program`), not this
@@ -956,7 +978,8 @@ def run_heuristic(code: str, task: Any, states: np.ndarray, seed: int,
     low, high = task.action_bounds()
     provenance = {"kind": "heuristic_program", "task": task.id, "seed": int(seed),
                   "code_sha256": hashlib.sha256(code.encode("utf-8")).hexdigest(),
-                  "template_version": TEMPLATE_VERSION, "n_states": int(np.asarray(states).shape[0])}
+                  "template_version": TEMPLATE_VERSION, "n_states": int(np.asarray(states).shape[0]),
+                  "isolation": isolation_record()}
     try:
         return HeuristicSet.from_arrays(arrays, task.obs_dim, task.act_dim, low, high, provenance=provenance)
     except HeuristicSetError as e:

@@ -78,11 +78,23 @@ def code_from_reply(reply: str) -> tuple[Optional[str], Optional[str]]:
 
 
 def code_from_source(text: str) -> tuple[Optional[str], Optional[str]]:
-    """A person's file: the text itself when it parses as Python, else whatever ``extract_code`` finds in it."""
-    try:
-        ast.parse(text)
-    except SyntaxError:
-        return code_from_reply(text)
+    """A person's file: the text itself when it parses as Python, else whatever ``extract_code`` finds in it.
+
+    Sizes are checked before anything is parsed: a file longer than ``MAX_REPLY_CHARS`` is refused, and only a
+    text within ``MAX_PROGRAM_CHARS`` is tried as a program (a longer one goes to ``extract_code``, and the
+    sandbox refuses what comes out of it as ``code_too_large``). Nothing the text holds raises here."""
+    from qshaping.heuristics.extract import MAX_PROGRAM_CHARS, MAX_REPLY_CHARS
+
+    if not isinstance(text, str):
+        raise TypeError(f"text must be a str, got {type(text).__name__}")
+    if len(text) > MAX_REPLY_CHARS:
+        return None, f"the file has {len(text)} characters, more than {MAX_REPLY_CHARS} (a program may have at " \
+                     f"most {MAX_PROGRAM_CHARS})"
+    if len(text) <= MAX_PROGRAM_CHARS:
+        try:
+            ast.parse(text)
+        except Exception:  # noqa: BLE001 - SyntaxError, NUL bytes (ValueError), deep nesting (RecursionError), ...
+            return code_from_reply(text)
     return text, None
 
 
