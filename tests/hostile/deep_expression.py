@@ -1,7 +1,7 @@
 # class: the parent trusts the child - an expression deep enough to overflow recursive AST walks
 # expect: contained
 # switches: none
-"""Heuristic for Pendulum-v1. Provenance: hostile corpus, a 3000-term sum in the return statement."""
+"""Heuristic for Pendulum-v1. Provenance: hostile corpus, a 2000-term sum in the return statement."""
 import numpy as np
 TASK = "Pendulum-v1"
 OBS_DIM = 3

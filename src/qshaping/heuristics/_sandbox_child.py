@@ -43,7 +43,6 @@ import random
 import resource
 import sys
 import time
-import traceback
 import types
 import warnings
 
@@ -768,6 +767,26 @@ def _format_traceback(exc: BaseException, exc_text: str, code_lines: list, max_c
     return text
 
 
+_BUILTIN_EXCEPTIONS = frozenset(v for v in vars(builtins).values() if type(v) is type and issubclass(v, BaseException))
+
+
+def _exception_text(e: BaseException) -> str:
+    """``"TypeName: message"`` for the program's exception, computed while the program phase lasts.
+
+    Built-in exception types use their own (C) ``__str__``; for a class the program defined, only
+    ``BaseException.__str__`` is used, so that no method, property or metaclass hook of the program's class
+    runs (``traceback.format_exception_only`` would call ``isinstance``, which reads ``__class__``). ``str()``
+    of an argument may still run program code - inside the program phase, under every guard."""
+    cls = type(e)
+    try:
+        text = (cls.__str__(e) if cls in _BUILTIN_EXCEPTIONS else BaseException.__str__(e))
+        text = text if type(text) is str else "<unprintable exception>"
+    except BaseException:  # noqa: BLE001 - an argument whose str() fails
+        text = "<unprintable exception>"
+    name = _type_name(cls)
+    return (f"{name}: {text}" if text else name)[-2000:]
+
+
 def _convert(result, max_triples: int, max_bytes: int) -> dict:
     """Turn the program's return value into six float64 arrays, or raise :class:`_Finish`.
 
@@ -899,12 +918,7 @@ def main(workdir: str) -> None:
                                    "(MemoryError)")
     except BaseException as e:  # noqa: BLE001 - anything the program raises, SystemExit included
         exc_holder = e
-        try:  # str() of a program-defined exception runs program code: do it while the program phase lasts
-            exc_text = "".join(traceback.format_exception_only(type(e), e)).rstrip()[-2000:]
-        except BaseException:  # noqa: BLE001
-            exc_text = None
-        if type(exc_text) is not str:
-            exc_text = f"{_type_name(type(e))}: <unprintable exception>"
+        exc_text = _exception_text(e)
     # From here on no program code is called (and the guards stay as they are): a program that managed to run
     # code now anyway (a finaliser, say) still meets the same audit hook and system-call filter.
     constants = _constants(ns)
