@@ -1,48 +1,30 @@
-"""Run an untrusted heuristic program in a separate, limited process and get its six arrays back.
+"""Run an untrusted heuristic program in a separate, isolated process and get its six arrays back.
 
 A heuristic program (see ``docs/heuristic-template.md``) is LLM-written or hand-written Python. It never runs
 inside the calling process. :func:`run_program` checks it statically, then runs it in a fresh
-``python -I -B`` child (``_sandbox_child.py``) in a new temporary working directory with a minimal
-environment, and reads back only a status JSON and an uncompressed ``.npz`` of float64 arrays, loaded with
-``allow_pickle=False`` and validated again here.
+``python -I -B`` child (``_sandbox_child.py``) and reads back only a status report and an uncompressed
+``.npz`` of float64 arrays, both size-capped and validated here (the child is not trusted). The threat model
+and the promises are in ``docs/security.md``; in short, outermost first:
 
-Layers of protection, outermost first:
-
-1. **Process isolation and OS limits** (always on): a separate process in its own session (the whole
-   process group is killed on the wall-clock timeout); ``RLIMIT_CPU`` (SIGXCPU, then SIGKILL one second
-   later), ``RLIMIT_AS`` (address space), ``RLIMIT_FSIZE`` (largest file it may write, also caps its
-   stdout/stderr, which go to files), ``RLIMIT_NPROC = 0`` (no fork, no threads), ``RLIMIT_NOFILE``,
-   ``RLIMIT_CORE = 0``; when started as root the child switches to the unprivileged user *nobody* after its
-   imports (root ignores ``RLIMIT_NPROC`` and may write anywhere); on x86_64 Linux a **seccomp** filter
-   installed before the program runs makes the kernel refuse opening any file (read or write), execve,
-   fork/clone, sockets, file-system changes (unlink, rename, mkdir, chmod, ...), ptrace, kill, mount,
-   namespaces, io_uring, bpf and module loading, and kills the process on a foreign syscall ABI;
-   ``setpriv --no-new-privs`` (no privilege gain through set-uid programs) and ``unshare --net`` (an empty
-   network namespace: no interface but a down loopback) when those tools work here; a fresh temporary
-   working directory, removed afterwards; environment reduced to PATH, HOME, TMPDIR, locale and
-   single-thread settings (``OMP_NUM_THREADS=1``, ``OMP_WAIT_POLICY=PASSIVE``).
-2. **Run-time guards in the child** (defence in depth): restricted builtins (no ``open``, ``eval``,
-   ``exec``, ``getattr``, ... - calling one reports ``forbidden_name``), an import function that only hands
-   out proxies of the allowed modules, and an audit hook (:func:`sys.addaudithook`) that refuses opening
-   files, sockets, subprocesses, ``os.*`` operations, ``ctypes``, new imports and frame introspection while
-   the program runs. A proxy holds everything its module defines (its ``__dict__``: ``np.abs``,
-   ``np.min``, ``np.round``, ``np.pi``, ``np.newaxis``, ``np.float32``, ...) except names starting with
-   ``_``, other modules and the deny-list :data:`FORBIDDEN_ATTRIBUTES` (file I/O, ``ctypes``,
-   ``memmap``, ``lib``, ``core``, ...). Everything the program may import is imported before it runs, and
-   numpy's lazily imported helpers (``numpy.core._methods`` behind ``ndarray.min/max/sum/mean/std/...``,
-   ``numpy.core._exceptions``, ...) are imported and each common array method, printing, error path,
-   ``linalg``, ``fft`` and ``random`` call is run once beforehand, so that numpy has cached them.
-3. **Static check** (:func:`check_static`, before anything runs): the program must parse, import only
-   allowed modules and use no forbidden builtin, dunder name, attribute starting with ``_`` or I/O /
-   introspection attribute (``load``, ``tofile``, ``lib``, ``gi_frame``, ...).
-
-This is not a jail. Layers 2 and 3 are Python-level and can have holes (a new trick, a bug in numpy that
-corrupts memory); what bounds the damage then is layer 1: resources are capped and, with the seccomp
-filter, the kernel refuses files, processes and sockets whatever the program does. The filter is a deny-list
-(a syscall it does not name is allowed), and it is x86_64 only: elsewhere, without root (no uid drop) and
-without ``unshare``, a program that got past layers 2 and 3 could read and write what the calling user can
-and use the network. The kernel itself is shared (a kernel exploit escapes everything). Run untrusted
-programs on a machine (or container) you can afford to lose.
+1. **OS boundary: bubblewrap** (:func:`_bwrap_plan`): new PID, IPC, UTS, mount, cgroup and network
+   namespaces (and a user namespace when the caller is not root; a root caller's child instead becomes the
+   host's user nobody), a read-only root holding only the interpreter, its libraries, the standard library,
+   numpy and the child script, ``--die-with-parent``, ``--new-session``. Without a working bubblewrap,
+   programs are refused (``isolation_unavailable``, naming what to install) unless the user opts out with
+   ``QSHAPING_UNSAFE_NO_OS_SANDBOX=1`` / ``--unsafe-no-os-sandbox``; :func:`isolation_info` says which
+   isolation is in force and :func:`isolation_record` is what heuristic sets and reports store.
+2. **System-call allow-list** (seccomp, x86_64): installed by the child before the program runs and never
+   removed; only memory management, writes to already-open descriptors, clocks, futexes, signal masks and
+   exit are allowed.
+3. **Limits**: wall-clock timeout (the process tree is killed), ``RLIMIT_CPU``, ``RLIMIT_AS`` (which, with
+   memfd and shared memory refused by 2, bounds memory), ``RLIMIT_FSIZE``, ``RLIMIT_NPROC = 0``,
+   ``RLIMIT_NOFILE``, no core files.
+4. **Python-level guards** (early, readable refusals; designed as if bypassed): the static check
+   (:func:`check_static`), restricted builtins, module proxies, guarded string-attribute gadgets
+   (``functools.update_wrapper``/``wraps``, ``type()``, ``dataclasses``) and an audit hook with no on/off
+   state that refuses files, imports, processes, sockets, frames and dynamic code.
+5. **Distrust of the child**: :func:`_parse_status` (size cap, typed schema), :func:`_load_result`, and
+   :func:`_printable` for every text shown.
 
 Reason codes of :class:`SandboxError` are listed in :data:`REASONS`.
 """
