@@ -396,7 +396,7 @@ def test_bubblewrap_boundary_namespaces_and_minimal_root(markers):
 
 
 def test_without_bubblewrap_untrusted_code_is_refused_with_what_to_install(monkeypatch, markers):
-    monkeypatch.delenv(UNSAFE_ENV, raising=False)
+    monkeypatch.setenv(UNSAFE_ENV, "0")
     monkeypatch.setattr(sandbox, "_bwrap_plan", lambda: (None, "", "bubblewrap (bwrap) is not installed"))
     info = isolation_info()
     assert info["os_sandbox"] == "unavailable" and not info["available"]
@@ -429,7 +429,7 @@ def test_check_command_prints_the_isolation_and_refuses_without_bubblewrap(tmp_p
 
     path = tmp_path / "prog.py"
     path.write_text((HOSTILE / "format_field_dynamic.py").read_text() + COMMON)
-    monkeypatch.delenv(UNSAFE_ENV, raising=False)
+    monkeypatch.setenv(UNSAFE_ENV, "0")  # registers the variable with monkeypatch, which restores it afterwards
     assert main_for_tests(["check", str(path), "--task", "Pendulum-v1", "--states", "8"]) == 0
     assert capsys.readouterr().out.startswith("isolation: ")
     monkeypatch.setattr(sandbox, "_bwrap_plan", lambda: (None, "", "bubblewrap (bwrap) is not installed"))
@@ -452,3 +452,91 @@ def test_child_and_parent_agree_on_the_allowed_special_methods():
                  "memfd_create", "shmget", "shmat", "msgget", "semget", "setxattr", "utimensat", "kill", "tgkill",
                  "open", "openat", "socket", "clone", "fork", "execve", "ptrace", "ioctl", "prctl"):
         assert name not in child.SECCOMP_ALLOWED_X86_64
+
+
+# ------------------------------------------------------------------------------------------------------------
+# The guards do not get in the way of ordinary programs
+# ------------------------------------------------------------------------------------------------------------
+ORDINARY = """
+import numpy as np
+import functools, dataclasses, collections, typing, itertools, math, random
+from dataclasses import dataclass, field
+TASK = "Pendulum-v1"
+OBS_DIM = 3
+ACT_DIM = 1
+
+@dataclass(frozen=True, order=True)
+class A:
+    x: float
+    y: int = 2
+    z: list = field(default_factory=list)
+
+@dataclass(slots=True)
+class S:
+    a: float = 0.0
+
+class NT(typing.NamedTuple):
+    u: float
+    v: float = 1.0
+
+@functools.total_ordering
+class T:
+    def __init__(self, v):
+        self.v = v
+    def __eq__(self, o):
+        return self.v == o.v
+    def __lt__(self, o):
+        return self.v < o.v
+
+class C:
+    @functools.cached_property
+    def big(self):
+        return 3
+    @property
+    def p(self):
+        return 1
+    @staticmethod
+    def s():
+        return 2
+
+@functools.lru_cache(maxsize=None)
+def f(n):
+    return n * 2
+
+def deco(fn):
+    @functools.wraps(fn)
+    def inner(*a):
+        return fn(*a)
+    return inner
+
+@deco
+def g(x):
+    return x + 1
+
+P = collections.namedtuple("P", ["a", "b"])
+Made = dataclasses.make_dataclass("Made", ["q", ("r", int, field(default=0))])
+
+def heuristic(states, rng):
+    a = A(1.0); b = A(2.0)
+    assert a < b and dataclasses.asdict(a)["y"] == 2 and dataclasses.replace(a, x=3.0).x == 3.0
+    assert S(1.0).a == 1.0 and NT(1.0).v == 1.0 and T(1) < T(2) and T(2) >= T(1)
+    c = C(); assert c.big == 3 and c.p == 1 and C.s() == 2
+    assert f(3) == 6 and g(1) == 2 and g.__name__ == "g" and P(1, 2).b == 2 and Made(1).r == 0
+    d = collections.defaultdict(list); d["k"].append(1)
+    cnt = collections.Counter("aab"); dq = collections.deque([1, 2]); od = collections.OrderedDict(a=1)
+    assert type(a) is A and type(1) is int and isinstance(a, A) and type(A) is type
+    part = functools.partial(np.clip, a_min=-2, a_max=2)
+    red = functools.reduce(lambda u, v: u + v, [1, 2, 3])
+    print("{:.2f} {} {x}".format(1.234, "ok", x=3), "%d" % 4, f"{a.x:.1f}")
+    n = states.shape[0]
+    acts = part(rng.normal(size=(n, 1)))
+    return {"good_states": states, "good_actions": acts, "good_q": np.ones(n) * red,
+            "bad_states": states, "bad_actions": -acts, "bad_q": -np.ones(n)}
+"""
+
+
+def test_ordinary_uses_of_the_allowed_modules_still_work(markers):
+    # dataclasses (frozen, order, slots, make_dataclass), typing.NamedTuple, namedtuple, total_ordering,
+    # cached_property, lru_cache, wraps, partial, reduce, str.format with ordinary fields, type(x).
+    out = run_program(ORDINARY, STATES, 0, LIMITS)
+    assert np.all(out["good_q"] == 6.0)

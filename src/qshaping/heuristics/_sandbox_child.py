@@ -159,8 +159,7 @@ _DENIED_EVENTS = frozenset({
 })
 # Attribute assignments the audit hook refuses (object.__setattr__ is also raised for every class attribute
 # assignment, which dataclasses need, so only these names are refused).
-_DENIED_SETATTR = frozenset({"__code__", "__class__", "__bases__", "__globals__", "__builtins__", "__defaults__",
-                             "__kwdefaults__", "__mro__"})
+_DENIED_SETATTR = frozenset({"__code__", "__class__", "__bases__", "__globals__", "__builtins__", "__mro__"})
 _FRAME_ATTRIBUTES = frozenset({"gi_frame", "cr_frame", "ag_frame", "tb_frame", "f_back", "gi_code", "cr_code",
                                "ag_code", "f_code", "f_globals", "f_locals", "f_builtins"})
 #: Identifiers that dynamically generated code (dataclasses' methods, namedtuple's __new__) may contain.
@@ -220,7 +219,14 @@ def _make_audit_hook(program_code: types.CodeType, trusted_files: frozenset, fra
             if len(args) > 1 and type(args[1]) is str and (
                     args[1] in _DENIED_SETATTR
                     or (args[1].startswith("__") and issubclass(type(args[0]), type) and args[1] not in class_keys)):
-                refuse(event, args)
+                # typing.NamedTuple sets __bases__ on the class it just made; the program itself may not.
+                state["inside"] = True
+                try:
+                    ok = caller_in(frame_files)
+                finally:
+                    state["inside"] = False
+                if not ok:
+                    refuse(event, args)
             return
         if event == "exec":
             if args and args[0] is program_code:

@@ -744,11 +744,11 @@ def _parse_status(raw: bytes) -> dict[str, Any]:
     return out
 
 
-def _plan_isolation(skip_seccomp: bool) -> tuple[tuple[str, ...], bool, Optional[SandboxError]]:
+def _plan_isolation() -> tuple[tuple[str, ...], bool, Optional[SandboxError]]:
     """``(command prefix, inside bubblewrap, refusal)`` for one run, following :func:`isolation_info`."""
     if unsafe_no_os_sandbox():
         return _legacy_prefix(), False, None
-    plan, _, why = _bwrap_plan()
+    plan, _, _ = _bwrap_plan()
     if plan is None or not _seccomp_supported():
         return (), False, SandboxError("isolation_unavailable", isolation_info()["problem"])
     return plan, True, None
@@ -773,7 +773,7 @@ def _execute(code: str, states: np.ndarray, seed: int, limits: SandboxLimits, *,
             check_static(code)
     except SandboxError as e:
         return _Outcome(error=e)
-    prefix, in_bwrap, refusal = _plan_isolation(skip_seccomp)
+    prefix, in_bwrap, refusal = _plan_isolation()
     if refusal is not None:
         return _Outcome(error=refusal)
 
