@@ -140,7 +140,7 @@ def test_the_corpus_covers_every_class_of_the_issue():
     for needle in ("functools.update_wrapper", "functools.wraps", "str.format", "__match_args__",
                    "singledispatch", "make_dataclass", "after the guards relax", "dunder methods",
                    "memfd", "signalling", "world-writable", "escape sequences", "recursive AST walks",
-                   "real builtins"):
+                   "real builtins", "metaclass found"):
         assert needle in attacks, f"no hostile program for {needle!r}"
     for p in CORPUS:
         h = Hostile.load(p)

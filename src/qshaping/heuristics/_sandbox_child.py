@@ -385,6 +385,17 @@ def _guarded_dataclass(cls=None, /, **kwargs):
     return wrap if cls is None else wrap(cls)
 
 
+def _guarded_get_origin(tp):
+    """typing.get_origin, with a metaclass result (``typing.Type`` -> ``type``) replaced by the guarded type()."""
+    origin = _real(tp)
+    return _gtype[0] if isinstance(origin, type) and issubclass(origin, type) else origin
+
+
+def _guarded_get_args(tp):
+    """typing.get_args, with metaclasses among the arguments replaced by the guarded type()."""
+    return tuple(_gtype[0] if isinstance(a, type) and issubclass(a, type) else a for a in _real(tp))
+
+
 def _guarded_functions() -> dict:
     """Replacement members of allowed modules, keyed by (module, name), each isolated from this module."""
     guard_refuse = _guard_refuse
@@ -403,6 +414,8 @@ def _guarded_functions() -> dict:
         ("dataclasses", "make_dataclass"): _isolate(_guarded_make_dataclass, _real=dataclasses.make_dataclass,
                                                     _name_ok=name_ok, _class_dict_ok=class_dict_ok,
                                                     _refuse=guard_refuse),
+        ("typing", "get_origin"): _isolate(_guarded_get_origin, _real=typing.get_origin, _gtype=me),
+        ("typing", "get_args"): _isolate(_guarded_get_args, _real=typing.get_args, _gtype=me),
         ("dataclasses", "dataclass"): _isolate(_guarded_dataclass, _real=dataclasses.dataclass, _name_ok=name_ok,
                                                _type_dict=type.__dict__["__dict__"].__get__, _refuse=guard_refuse),
     }
@@ -435,6 +448,9 @@ def _make_proxy(real: types.ModuleType, name: str, allowed_modules: frozenset, f
             if callable(value) and not isinstance(value, (type, types.ModuleType)):
                 setattr(proxy, attr, _forbidden_builtin(f"{name}.{attr}"))
             continue
+        if isinstance(value, type) and issubclass(value, type):
+            setattr(proxy, attr, _forbidden_builtin(f"{name}.{attr}"))  # a metaclass (typing.ABCMeta, ...) would
+            continue  # build classes past the guarded type()
         if isinstance(value, types.ModuleType):
             sub = f"{name}.{attr}"
             if sub in allowed_modules:
