@@ -525,6 +525,8 @@ def heuristic(states, rng):
     d = collections.defaultdict(list); d["k"].append(1)
     cnt = collections.Counter("aab"); dq = collections.deque([1, 2]); od = collections.OrderedDict(a=1)
     assert type(a) is A and type(1) is int and isinstance(a, A) and type(A) is type
+    assert typing.get_origin(typing.List[int]) is list and typing.get_args(typing.Dict[str, int]) == (str, int)
+    assert typing.get_origin(typing.Type[int]) is type
     part = functools.partial(np.clip, a_min=-2, a_max=2)
     red = functools.reduce(lambda u, v: u + v, [1, 2, 3])
     print("{:.2f} {} {x}".format(1.234, "ok", x=3), "%d" % 4, f"{a.x:.1f}")

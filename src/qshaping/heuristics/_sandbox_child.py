@@ -289,6 +289,9 @@ ALLOWED_DUNDER_METHODS = frozenset({
 _CLASS_KEYS = ALLOWED_DUNDER_METHODS | {"__module__", "__qualname__", "__doc__"}
 
 
+# The functions from here to _build_guarded_builtins() that the program can reach are never called as defined:
+# _isolate() rebuilds each with a globals dict holding exactly the names it is given (``_real``, ``_refuse``,
+# ``_defaults``, ...), which is why those names are not defined in this module.
 def _refuse(kind: str, message: str):
     """Record ``(kind, message)`` as the run's first refusal and raise :class:`SandboxViolation`."""
     if not _log:
