@@ -542,3 +542,17 @@ def test_ordinary_uses_of_the_allowed_modules_still_work(markers):
     # cached_property, lru_cache, wraps, partial, reduce, str.format with ordinary fields, type(x).
     out = run_program(ORDINARY, STATES, 0, LIMITS)
     assert np.all(out["good_q"] == 6.0)
+
+
+def test_mirror_recreates_symbolic_links_and_binds_the_real_file(tmp_path):
+    real = tmp_path / "a" / "real"
+    real.mkdir(parents=True)
+    (real / "python").write_text("")
+    (tmp_path / "a" / "link").symlink_to("real")  # relative link to a folder
+    (tmp_path / "b").symlink_to("a/../a/link")  # a chain through '..'
+    ops: dict = {}
+    sandbox._mirror(str(tmp_path / "b" / "python"), ops)
+    assert ops[str(tmp_path / "b")] == ("--symlink", "a/../a/link", str(tmp_path / "b"))
+    assert ops[str(tmp_path / "a" / "link")] == ("--symlink", "real", str(tmp_path / "a" / "link"))
+    bound = [op for op in ops.values() if op[0] == "--ro-bind"]
+    assert bound == [("--ro-bind", str(real / "python"), str(real / "python"))]

@@ -408,8 +408,11 @@ def _mirror(path: str, ops: dict[str, tuple[str, ...]], depth: int = 0) -> None:
     if depth > 40:
         raise OSError(f"too many symbolic links resolving {path}")
     current = "/"
-    parts = Path(os.path.abspath(path)).parts[1:]
+    parts = Path(path if os.path.isabs(path) else os.path.abspath(path)).parts[1:]
     for i, part in enumerate(parts):
+        if part in (".", ".."):  # ``current`` has no symbolic link in it, so its parent is the lexical one
+            current = os.path.dirname(current) if part == ".." else current
+            continue
         nxt = os.path.join(current, part)
         if os.path.islink(nxt):
             target = os.readlink(nxt)
