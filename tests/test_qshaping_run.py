@@ -56,6 +56,12 @@ def test_phases_selection_and_accounting(full_run):
     # honest accounting: every member's steps count, the dropped ones' too
     assert all(int(r["total_env_steps"]) == 4 * 400 + 2 * 200 for r in final)
     assert (full_run / HEURISTIC_DIR / "shaping0.npz").exists()
+    # which isolation ran the program: in provenance.json and with the heuristic set
+    import json
+
+    from qshaping.heuristics.heuristic_set import HeuristicSet
+    assert json.loads((full_run / "provenance.json").read_text())["sandbox"]["os_sandbox"] == "bubblewrap"
+    assert HeuristicSet.load(full_run / HEURISTIC_DIR / "shaping0.npz").provenance["isolation"]["os_sandbox"] == "bubblewrap"
 
 
 def test_baseline_with_the_same_selection(tmp_path):

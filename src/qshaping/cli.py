@@ -52,10 +52,12 @@ def cmd_tasks(args: argparse.Namespace) -> int:
 # -- train -----------------------------------------------------------------------------------------------
 def cmd_train(args: argparse.Namespace) -> int:
     """Train (or resume) one run and print where its results are."""
+    from qshaping.heuristics.commands import apply_unsafe_flag
     from qshaping.methods import create_run, resume_run
     from qshaping.run import default_run_dir
 
     _set_threads(args.threads)
+    apply_unsafe_flag(args)
     if args.resume:
         trainer = resume_run(Path(args.resume), steps=args.steps)
         print(f"resuming {args.resume} at step {trainer.t}/{trainer.cfg.steps}", file=sys.stderr)
@@ -221,6 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="continue a killed run from its checkpoint; with --steps N, extend it to a budget of N")
     p.add_argument("--threads", type=int, default=int(os.environ.get("QSHAPING_THREADS", "1")))
     p.add_argument("--no-progress", action="store_true")
+    from qshaping.heuristics.commands import add_unsafe_option
+
+    add_unsafe_option(p)
     p.set_defaults(fn=cmd_train)
 
     p = sub.add_parser("demo", help="Q-shaping vs TD3 on the embedded default: curves, a PNG, the comparison")

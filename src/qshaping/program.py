@@ -9,6 +9,7 @@ untrusted code never runs in the training process) on states the members visited
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,16 @@ def store_program(run_dir: Path, code: str) -> Path:
     return program
 
 
+def record_isolation(run_dir: Path) -> None:
+    """Add the isolation the program ran under (``heuristics.sandbox.isolation_record``) to provenance.json."""
+    from qshaping.heuristics.sandbox import isolation_record
+
+    path = Path(run_dir) / "provenance.json"
+    prov = json.loads(path.read_text()) if path.exists() else {}
+    prov["sandbox"] = isolation_record()
+    atomic_write_text(path, json.dumps(prov, indent=2) + "\n")
+
+
 def prepare_program(trainer: Trainer, sc: ShapingConfig) -> Path:
     """Obtain the run's heuristic program from its provider (once) and store it with its records."""
     program = trainer.run_dir / HEURISTIC_DIR / PROGRAM
@@ -79,7 +90,8 @@ def heuristic_set(trainer: Trainer, sc: ShapingConfig, name: str) -> tuple[Heuri
         hs = run_heuristic(code, trainer.task, states, trainer.cfg.seed)
     except SandboxError as e:
         raise RunError(f"the heuristic program failed on visited states ({e.reason}): {e.message}") from e
-    hs = dataclasses.replace(hs, provenance={"program": f"{HEURISTIC_DIR}/{PROGRAM}", "step": trainer.t,
-                                             "provider": sc.heuristic, "n_states": len(states)})
+    record_isolation(trainer.run_dir)
+    hs = dataclasses.replace(hs, provenance={**hs.provenance, "program": f"{HEURISTIC_DIR}/{PROGRAM}",
+                                             "step": trainer.t, "provider": sc.heuristic, "n_states": len(states)})
     hs.save(path)
     return hs, rel

@@ -16,7 +16,7 @@ from typing import Optional, Sequence
 
 from qshaping.config import RunConfig
 from qshaping.heuristics.heuristic_set import HeuristicSet
-from qshaping.program import HEURISTIC_DIR, obtain_program, visited_states
+from qshaping.program import HEURISTIC_DIR, obtain_program, record_isolation, visited_states
 from qshaping.reward_shaping.heuristic_reward import (RS_DIR, RewardShapingSpec, create_reward_shaped_run,
                                                       resume_reward_shaped_run)
 from qshaping.run import RunError, Trainer
@@ -59,7 +59,9 @@ def create_run(cfg: RunConfig, run_dir: Path, hooks: Sequence = (), argv: Option
     hs = random_action_set(cfg, task, code, rs.n_states)
     spec = RewardShapingSpec(base_task=task.id, weight=rs.weight, gamma=cfg.td3.gamma, k=rs.k, support=rs.support,
                              source=rs.heuristic)
-    return create_reward_shaped_run(cfg, run_dir, spec, hs, hooks, program=code, argv=argv)
+    trainer = create_reward_shaped_run(cfg, run_dir, spec, hs, hooks, program=code, argv=argv)
+    record_isolation(run_dir)
+    return trainer
 
 
 def is_reward_shaped(run_dir: Path) -> bool:
