@@ -170,6 +170,59 @@ class RewardShapingConfig:
 
 
 @dataclass(frozen=True)
+class SACConfig:
+    """stable-baselines3's SAC with CleanRL's continuous-control settings (``sac_continuous_action.py``): 256-256,
+    batch 256, gamma 0.99, tau 0.005, automatic entropy tuning; 5,000 random steps like our TD3. SB3 takes one
+    learning rate for actor and critics (CleanRL: 3e-4 and 1e-3) and updates the actor every step (CleanRL:
+    every 2nd, twice): docs/DEVIATIONS.md."""
+
+    FLAG_PREFIX = "sac-"
+    hidden: tuple[int, ...] = opt((256, 256), "hidden layer sizes of the actor and the critics")
+    learning_rate: float = opt(3e-4, "learning rate of actor, critics and entropy coefficient (Adam)")
+    batch_size: int = opt(256, "replay minibatch size")
+    gamma: float = opt(0.99, "discount")
+    tau: float = opt(0.005, "target network averaging rate")
+    buffer_size: int = opt(1_000_000, "replay capacity (capped at the budget)")
+    learning_starts: int = opt(5_000, "uniform random actions and no updates before this step")
+    ent_coef: str = opt("auto", "entropy coefficient: auto (tuned to the target entropy -act_dim) or a number")
+    scale_observations: bool = opt(True, "scale observations to [-1, 1] by the task's finite bounds, as our TD3")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        _require(self.batch_size >= 1 and self.buffer_size >= 1 and self.learning_starts >= 0,
+                 "sac.batch_size and sac.buffer_size must be >= 1, sac.learning_starts >= 0")
+        _require(0.0 <= self.gamma < 1.0 and 0.0 < self.tau <= 1.0, "sac.gamma must be in [0, 1), sac.tau in (0, 1]")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """stable-baselines3's PPO with CleanRL's MuJoCo settings (``ppo_continuous_action.py``): separate 64-64 tanh
+    actor and critic, 2,048 steps per rollout, 10 epochs of minibatches of 64, gamma 0.99, GAE 0.95, clip 0.2,
+    no entropy bonus, value coefficient 0.5, gradient norm 0.5, learning rate annealed linearly to 0, and
+    observations and rewards normalised (SB3's VecNormalize, clipped at 10, as CleanRL's wrappers)."""
+
+    FLAG_PREFIX = "ppo-"
+    hidden: tuple[int, ...] = opt((64, 64), "hidden layer sizes of the actor and the critic (tanh)")
+    learning_rate: float = opt(3e-4, "initial learning rate (Adam)")
+    anneal_lr: bool = opt(True, "anneal the learning rate linearly to 0 over the budget")
+    n_steps: int = opt(2_048, "env steps per rollout")
+    batch_size: int = opt(64, "minibatch size")
+    n_epochs: int = opt(10, "epochs over each rollout")
+    gamma: float = opt(0.99, "discount")
+    gae_lambda: float = opt(0.95, "GAE lambda")
+    clip_range: float = opt(0.2, "policy ratio clip")
+    ent_coef: float = opt(0.0, "entropy bonus")
+    vf_coef: float = opt(0.5, "value loss coefficient")
+    max_grad_norm: float = opt(0.5, "gradient norm clip")
+    normalize: bool = opt(True, "normalise observations and rewards (running statistics, clipped at 10)")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        _require(self.n_steps >= 1 and self.batch_size >= 1 and self.n_epochs >= 1,
+                 "ppo.n_steps, ppo.batch_size and ppo.n_epochs must be >= 1")
+
+
+@dataclass(frozen=True)
 class SelectionConfig:
     """High-performance agent selection: at per-agent step ``at``, keep the best ``keep`` members."""
 
@@ -206,7 +259,7 @@ class RunConfig:
     """One run: a task, a method, a population, a budget of per-agent env steps, and one master seed."""
 
     task: str = opt("Pendulum-v1", "task id (`qshaping tasks`), or gym:ID for any Gymnasium Box task")
-    method: str = opt("td3", "the method: td3, td3-ln (LayerNorm critics), ddpg, qshaping or reward-shaping")
+    method: str = opt("td3", "the method: td3, td3-ln (LayerNorm critics), ddpg, qshaping, reward-shaping, sac or ppo")
     steps: int = opt(20_000, "per-agent env steps (default: the task's budget)")
     seed: int = opt(0, "master seed; member p draws every stream from seed + p")
     population: int = opt(1, "members (default: 20 for qshaping, else 1)")
@@ -215,11 +268,13 @@ class RunConfig:
     checkpoint_every: int = opt(0, "checkpoint every N steps (0: at every evaluation)")
     shaping: Optional[ShapingConfig] = opt(None, "Q-shaping's phases (method qshaping only)")
     reward_shaping: Optional[RewardShapingConfig] = opt(None, "the reward bonus (method reward-shaping only)")
+    sac: Optional[SACConfig] = opt(None, "stable-baselines3's SAC (method sac only)")
+    ppo: Optional[PPOConfig] = opt(None, "stable-baselines3's PPO (method ppo only)")
     selection: Optional[SelectionConfig] = opt(None, "keep the best `keep` of the population at step `at`")
     experimental: ExperimentalConfig = opt(help="research variants", factory=ExperimentalConfig)
     config_version: int = CONFIG_VERSION
 
-    METHODS = ("td3", "td3-ln", "ddpg", "qshaping", "reward-shaping")
+    METHODS = ("td3", "td3-ln", "ddpg", "qshaping", "reward-shaping", "sac", "ppo")
 
     def __post_init__(self) -> None:
         _require(self.config_version == CONFIG_VERSION,
@@ -232,8 +287,9 @@ class RunConfig:
         _require(isinstance(self.seed, int) and self.seed >= 0, f"seed must be an integer >= 0, got {self.seed!r}")
         _require((self.method == "qshaping") == (self.shaping is not None),
                  "method 'qshaping' needs a shaping config, and only it takes one")
-        _require((self.method == "reward-shaping") == (self.reward_shaping is not None),
-                 "method 'reward-shaping' needs a reward_shaping config, and only it takes one")
+        for method, section in (("reward-shaping", "reward_shaping"), ("sac", "sac"), ("ppo", "ppo")):
+            _require((self.method == method) == (getattr(self, section) is not None),
+                     f"method {method!r} needs a {section} config, and only it takes one")
         if self.selection is not None:
             _require(self.selection.keep < self.population,
                      f"selection.keep ({self.selection.keep}) must be smaller than population ({self.population})")
@@ -244,7 +300,7 @@ class RunConfig:
 
 
 _NESTED = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig, "reward_shaping": RewardShapingConfig,
-           "selection": SelectionConfig, "experimental": ExperimentalConfig}
+           "sac": SACConfig, "ppo": PPOConfig, "selection": SelectionConfig, "experimental": ExperimentalConfig}
 
 
 def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:

@@ -5,6 +5,7 @@
 - ``qshaping``: :class:`qshaping.algorithm.QShaping` (Algorithm 1's shaping, hold, anneal, trust check).
 - ``reward-shaping``: TD3 on the task's reward plus the heuristic's bonus (``qshaping.reward_shaping.method``:
   its own task, built from the run folder; no hooks).
+- ``sac``, ``ppo``: stable-baselines3's, on the same protocol (``qshaping.baselines.sb3.SB3Run``).
 - any method with ``cfg.selection``: :class:`qshaping.algorithm.Selection` (best ``keep`` of the population).
 - ``cfg.experimental``'s variants, if any (``qshaping.experimental``).
 """
@@ -19,7 +20,8 @@ from qshaping import experimental
 from qshaping.algorithm import QShaping, Selection
 from qshaping.config import RunConfig
 from qshaping.reward_shaping import method as reward_shaping
-from qshaping.run import Hook, Trainer
+from qshaping.baselines import sb3
+from qshaping.run import Hook, RunError, Trainer
 
 
 def hooks_for(cfg: RunConfig) -> list[Hook]:
@@ -32,6 +34,10 @@ def hooks_for(cfg: RunConfig) -> list[Hook]:
 
 def create_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> Trainer:
     """A new run of ``cfg``'s method in ``run_dir``."""
+    if cfg.method in sb3.METHODS:
+        if cfg.selection is not None:
+            raise RunError(f"method {cfg.method!r} has no selection (SB3 trains its members one after another)")
+        return sb3.SB3Run.create(cfg, run_dir, argv)
     if cfg.method == "reward-shaping":
         return reward_shaping.create_run(cfg, run_dir, hooks_for(cfg), argv=argv)
     return Trainer.create(cfg, run_dir, hooks_for(cfg), argv=argv)
@@ -39,6 +45,8 @@ def create_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = No
 
 def resume_run(run_dir: Path, steps: Optional[int] = None) -> Trainer:
     """Continue (or, with ``steps``, extend) the run in ``run_dir``, whatever its method."""
+    if (Path(run_dir) / sb3.PROGRESS).exists():
+        return sb3.SB3Run.resume(run_dir, steps)
     if reward_shaping.is_reward_shaped(run_dir):
         return reward_shaping.resume_reward_shaped_run(run_dir, hooks_for, steps=steps)
     return Trainer.resume(run_dir, hooks_for, steps=steps)

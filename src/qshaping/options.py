@@ -15,17 +15,18 @@ import json
 import typing
 from typing import Any, Iterator, Optional
 
-from qshaping.config import (ConfigError, EvalConfig, ExperimentalConfig, RewardShapingConfig, RunConfig,
-                             SelectionConfig, ShapingConfig, TD3Config)
+from qshaping.config import (ConfigError, EvalConfig, ExperimentalConfig, PPOConfig, RewardShapingConfig, RunConfig,
+                             SACConfig, SelectionConfig, ShapingConfig, TD3Config)
 from qshaping.recipes import RECIPES, default_config
 
 SECTIONS: dict[str, type] = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig,
-                             "reward_shaping": RewardShapingConfig, "selection": SelectionConfig,
-                             "experimental": ExperimentalConfig}
+                             "reward_shaping": RewardShapingConfig, "sac": SACConfig, "ppo": PPOConfig,
+                             "selection": SelectionConfig, "experimental": ExperimentalConfig}
 RUN_FIELDS = ("task", "method", "steps", "seed", "population", "checkpoint_every")
-FLAGGED = ("td3", "eval", "shaping", "reward_shaping", "selection")  # experimental: --set only
+FLAGGED = ("td3", "eval", "shaping", "reward_shaping", "sac", "ppo", "selection")  # experimental: --set only
 GROUPS = {"td3": "TD3 backbone (every method)", "eval": "evaluation", "shaping": "Q-shaping (method qshaping)",
           "reward_shaping": "reward shaping (method reward-shaping)",
+          "sac": "SAC (method sac, stable-baselines3)", "ppo": "PPO (method ppo, stable-baselines3)",
           "selection": "selection (Algorithm 1; any method with --keep)"}
 SHARED = ("heuristic",)  # fields of several sections behind one flag (each method reads its own section)
 
@@ -44,8 +45,9 @@ def _typed(f: dataclasses.Field, hint: Any) -> dataclasses.Field:
 
 
 def flag_name(section: Optional[str], f: dataclasses.Field) -> str:
-    """The flag of a field: ``--`` + its ``flag`` metadata, else its name with dashes."""
-    return "--" + f.metadata.get("flag", f.name.replace("_", "-"))
+    """The flag of a field: ``--`` + its ``flag`` metadata, else the section's ``FLAG_PREFIX`` and its name."""
+    prefix = getattr(SECTIONS[section], "FLAG_PREFIX", "") if section else ""
+    return "--" + f.metadata.get("flag", prefix + f.name.replace("_", "-"))
 
 
 def dest(section: Optional[str], f: dataclasses.Field) -> str:

@@ -1,0 +1,1 @@
+"""Baselines from well-kept libraries, on our protocol (run folder, evaluation, checkpoints, resume)."""
