@@ -5,7 +5,9 @@ trains one agent per ``learn()``). Every ``eval.every`` steps of a member a call
 :func:`qshaping.agents.evaluate.evaluate_members` (the same deterministic episodes on the same fixed seeds as
 every other method), appends its metrics row, and checkpoints it (the model, SAC's replay buffer, PPO's
 normalisation statistics; then ``checkpoints/sb3.json`` with each member's step and the rows written).
-``total_env_steps`` in a row is ``P * step``: every member runs the whole budget.
+``total_env_steps`` in a row is ``P * step``: every member runs the whole budget. The evaluation and the
+checkpoints take nothing from SB3's training: a member's weights are bit for bit those of SB3's own
+``learn()`` with the same seed and hyperparameters (tested).
 
 Resume continues each member from its latest checkpoint with the rows written by then; rows written after
 it are dropped and written again. It is not bit-identical to an uninterrupted run (tested for what holds: the
