@@ -13,6 +13,7 @@ from qshaping.methods import create_run, resume_run
 from qshaping.run import RunError, read_metrics, run_complete
 
 TINY = {"sac": ["--sac-hidden", "16", "16", "--sac-learning-starts", "100", "--sac-batch-size", "32"],
+        "crossq": ["--crossq-learning-starts", "100", "--crossq-batch-size", "32"],
         "ppo": ["--ppo-hidden", "16", "16", "--ppo-n-steps", "128", "--ppo-batch-size", "32", "--ppo-n-epochs", "2"]}
 
 
@@ -26,8 +27,10 @@ def grid(rows):
     return [(r["step"], r["total_env_steps"], r["member"]) for r in rows]
 
 
-@pytest.mark.parametrize("method", ["sac", "ppo"])
+@pytest.mark.parametrize("method", ["sac", "ppo", "crossq"])
 def test_sb3_methods_write_a_complete_run_folder_and_resume_after_a_kill(tmp_path, monkeypatch, method):
+    if method == "crossq":
+        pytest.importorskip("sbx", reason="CrossQ is the optional extra .[sbx] (JAX)")
     cfg = config(method)
     assert getattr(cfg, method) is not None and cfg.shaping is None and cfg.selection is None
     full = create_run(cfg, tmp_path / "full")
@@ -113,3 +116,12 @@ def test_the_wrapper_trains_exactly_as_sb3s_own_learn(tmp_path, method):
     theirs.learn(total_timesteps=cfg.steps, callback=Snapshot())
     a = ours.policy.state_dict()
     assert a.keys() == at_the_end.keys() and all(torch.equal(a[k], at_the_end[k]) for k in a)
+
+
+def test_crossq_without_its_extra_is_a_clear_error(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "sbx", None)  # as on a machine without the .[sbx] extra
+    run = create_run(config("crossq"), tmp_path / "cq")
+    with pytest.raises(RunError, match=r"pip install -e '\.\[sbx\]'"):
+        run.train()

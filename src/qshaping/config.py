@@ -195,6 +195,26 @@ class SACConfig:
 
 
 @dataclass(frozen=True)
+class CrossQConfig:
+    """sbx's CrossQ (Bhatt et al. 2024; ``pip install -e ".[sbx]"``) with its published defaults: batch-renormalised
+    critics (sbx's default widths), no target networks, learning rate 1e-3, actor every 3rd update; 5,000 random
+    steps like our TD3."""
+
+    FLAG_PREFIX = "crossq-"
+    learning_rate: float = opt(1e-3, "learning rate (Adam)")
+    batch_size: int = opt(256, "replay minibatch size")
+    gamma: float = opt(0.99, "discount")
+    policy_delay: int = opt(3, "the actor moves every K critic updates")
+    buffer_size: int = opt(1_000_000, "replay capacity (capped at the budget)")
+    learning_starts: int = opt(5_000, "uniform random actions and no updates before this step")
+    scale_observations: bool = opt(True, "scale observations to [-1, 1] by the task's finite bounds, as our TD3")
+
+    def __post_init__(self) -> None:
+        _require(self.batch_size >= 1 and self.buffer_size >= 1 and self.learning_starts >= 0
+                 and self.policy_delay >= 1, "crossq sizes must be >= 1 (learning_starts >= 0)")
+
+
+@dataclass(frozen=True)
 class PPOConfig:
     """stable-baselines3's PPO with CleanRL's MuJoCo settings (``ppo_continuous_action.py``): separate 64-64 tanh
     actor and critic, 2,048 steps per rollout, 10 epochs of minibatches of 64, gamma 0.99, GAE 0.95, clip 0.2,
@@ -259,7 +279,7 @@ class RunConfig:
     """One run: a task, a method, a population, a budget of per-agent env steps, and one master seed."""
 
     task: str = opt("Pendulum-v1", "task id (`qshaping tasks`), or gym:ID for any Gymnasium Box task")
-    method: str = opt("td3", "the method: td3, td3-ln (LayerNorm critics), ddpg, qshaping, reward-shaping, sac or ppo")
+    method: str = opt("td3", "the method: td3, td3-ln (LayerNorm critics), ddpg, qshaping, reward-shaping, sac, ppo or crossq")
     steps: int = opt(20_000, "per-agent env steps (default: the task's budget)")
     seed: int = opt(0, "master seed; member p draws every stream from seed + p")
     population: int = opt(1, "members (default: 20 for qshaping, else 1)")
@@ -270,11 +290,12 @@ class RunConfig:
     reward_shaping: Optional[RewardShapingConfig] = opt(None, "the reward bonus (method reward-shaping only)")
     sac: Optional[SACConfig] = opt(None, "stable-baselines3's SAC (method sac only)")
     ppo: Optional[PPOConfig] = opt(None, "stable-baselines3's PPO (method ppo only)")
+    crossq: Optional[CrossQConfig] = opt(None, "sbx's CrossQ (method crossq only)")
     selection: Optional[SelectionConfig] = opt(None, "keep the best `keep` of the population at step `at`")
     experimental: ExperimentalConfig = opt(help="research variants", factory=ExperimentalConfig)
     config_version: int = CONFIG_VERSION
 
-    METHODS = ("td3", "td3-ln", "ddpg", "qshaping", "reward-shaping", "sac", "ppo")
+    METHODS = ("td3", "td3-ln", "ddpg", "qshaping", "reward-shaping", "sac", "ppo", "crossq")
 
     def __post_init__(self) -> None:
         _require(self.config_version == CONFIG_VERSION,
@@ -287,7 +308,8 @@ class RunConfig:
         _require(isinstance(self.seed, int) and self.seed >= 0, f"seed must be an integer >= 0, got {self.seed!r}")
         _require((self.method == "qshaping") == (self.shaping is not None),
                  "method 'qshaping' needs a shaping config, and only it takes one")
-        for method, section in (("reward-shaping", "reward_shaping"), ("sac", "sac"), ("ppo", "ppo")):
+        for method, section in (("reward-shaping", "reward_shaping"), ("sac", "sac"), ("ppo", "ppo"),
+                                ("crossq", "crossq")):
             _require((self.method == method) == (getattr(self, section) is not None),
                      f"method {method!r} needs a {section} config, and only it takes one")
         if self.selection is not None:
@@ -300,7 +322,8 @@ class RunConfig:
 
 
 _NESTED = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig, "reward_shaping": RewardShapingConfig,
-           "sac": SACConfig, "ppo": PPOConfig, "selection": SelectionConfig, "experimental": ExperimentalConfig}
+           "sac": SACConfig, "ppo": PPOConfig, "crossq": CrossQConfig, "selection": SelectionConfig,
+           "experimental": ExperimentalConfig}
 
 
 def _build(cls: type, data: Mapping[str, Any], where: str) -> Any:

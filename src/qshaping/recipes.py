@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Optional
 
-from qshaping.config import (ConfigError, EvalConfig, ExperimentalConfig, PPOConfig, RewardShapingConfig, RunConfig,
-                             SACConfig, SelectionConfig, ShapingConfig, TD3Config)
+from qshaping.config import (ConfigError, CrossQConfig, EvalConfig, ExperimentalConfig, PPOConfig, RewardShapingConfig,
+                             RunConfig, SACConfig, SelectionConfig, ShapingConfig, TD3Config)
 from qshaping.tasks import Task, get_task
 
 
@@ -50,7 +50,7 @@ def recipe_for(task: Task) -> Recipe:
 def default_config(task: str, method: str = "td3", *, steps: Optional[int] = None, seed: int = 0,
                    population: Optional[int] = None, td3: Mapping[str, Any] = (), eval: Mapping[str, Any] = (),
                    shaping: Mapping[str, Any] = (), reward_shaping: Mapping[str, Any] = (),
-                   sac: Mapping[str, Any] = (), ppo: Mapping[str, Any] = (),
+                   sac: Mapping[str, Any] = (), ppo: Mapping[str, Any] = (), crossq: Mapping[str, Any] = (),
                    selection: Mapping[str, Any] = (), no_selection: bool = False,
                    experimental: Mapping[str, Any] = (), checkpoint_every: int = 0) -> RunConfig:
     """The configuration of a run: the dataclass defaults, then the task's recipe, then the given values.
@@ -77,4 +77,5 @@ def default_config(task: str, method: str = "td3", *, steps: Optional[int] = Non
                      reward_shaping=RewardShapingConfig(**dict(reward_shaping)) if method == "reward-shaping" else None,
                      sac=SACConfig(**dict(sac)) if method == "sac" else None,
                      ppo=PPOConfig(**dict(ppo)) if method == "ppo" else None,
+                     crossq=CrossQConfig(**dict(crossq)) if method == "crossq" else None,
                      selection=sel, experimental=ExperimentalConfig(**dict(experimental)))

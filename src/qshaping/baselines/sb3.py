@@ -1,4 +1,5 @@
-"""SAC and PPO from stable-baselines3 on our protocol: the same run folder, evaluation, checkpoints and resume.
+"""SAC and PPO from stable-baselines3, and CrossQ from sbx (JAX; the optional extra ``.[sbx]``), on our protocol:
+the same run folder, evaluation, checkpoints and resume.
 
 A population of ``P`` is ``P`` SB3 models with seeds ``seed .. seed + P - 1``, trained one after another (SB3
 trains one agent per ``learn()``). Every ``eval.every`` steps of a member a callback evaluates it with
@@ -35,7 +36,7 @@ from qshaping.run import (RunError, append_metrics, create_run_folder, refuse_ex
 from qshaping.tasks import Task, get_task
 
 PROGRESS = "checkpoints/sb3.json"
-METHODS = ("sac", "ppo")
+METHODS = ("sac", "ppo", "crossq")
 
 
 def _obs_map(space: gym.spaces.Box) -> tuple[np.ndarray, np.ndarray]:
@@ -124,7 +125,7 @@ class SB3Run:
         from stable_baselines3.common.monitor import Monitor
         from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-        scale = self.cfg.sac.scale_observations if self.cfg.sac else False
+        scale = self._off_policy.scale_observations if self._off_policy is not None else False
 
         def make() -> gym.Env:
             env = Monitor(self.task.make())
@@ -141,6 +142,11 @@ class SB3Run:
                                     gamma=ppo.gamma)
         return venv
 
+    @property
+    def _off_policy(self) -> Any:
+        """The SAC or CrossQ config (replay buffer, observation scaling), else None."""
+        return self.cfg.sac or self.cfg.crossq
+
     def _files(self, p: int) -> dict[str, Path]:
         d = self.run_dir / "checkpoints"
         return {"model": d / f"member{p}.zip", "buffer": d / f"member{p}-replay.pkl",
@@ -150,6 +156,19 @@ class SB3Run:
         from stable_baselines3 import PPO, SAC
 
         cfg, files, seed = self.cfg, self._files(p), self.cfg.seed + p
+        if cfg.crossq is not None:
+            try:
+                from sbx import CrossQ
+            except ImportError as e:
+                raise RunError(f"method crossq needs sbx (JAX), the optional extra: pip install -e '.[sbx]' ({e})")
+            c = cfg.crossq
+            if files["model"].exists():
+                model = CrossQ.load(str(files["model"]), env=venv)
+                model.load_replay_buffer(str(files["buffer"]))
+                return model
+            return CrossQ("MlpPolicy", venv, learning_rate=c.learning_rate, buffer_size=min(c.buffer_size, cfg.steps),
+                          learning_starts=c.learning_starts, batch_size=c.batch_size, gamma=c.gamma,
+                          policy_delay=c.policy_delay, seed=seed, verbose=0, tensorboard_log=str(self.run_dir / "tb"))
         if cfg.sac is not None:
             s = cfg.sac
             kwargs = dict(learning_rate=s.learning_rate, buffer_size=min(s.buffer_size, cfg.steps),
@@ -208,7 +227,8 @@ class SB3Run:
         """Metrics row of member ``p`` at step ``t`` (our evaluation protocol), then its checkpoint."""
         scaler = ActionScaler(eval_env.action_space.low, eval_env.action_space.high)
         ev, cfg = self.cfg.eval, self.cfg
-        scale, shift = _obs_map(eval_env.observation_space) if cfg.sac is not None and cfg.sac.scale_observations \
+        off = self._off_policy
+        scale, shift = _obs_map(eval_env.observation_space) if off is not None and off.scale_observations \
             else (np.float32(1.0), np.float32(0.0))
 
         def act(obs: np.ndarray) -> np.ndarray:
@@ -228,7 +248,7 @@ class SB3Run:
         files = self._files(p)
         exclude = ["learning_rate", "lr_schedule"] if cfg.ppo is not None and cfg.ppo.anneal_lr else None
         atomic_write_bytes(files["model"], lambda fh: model.save(fh, exclude=exclude))
-        if cfg.sac is not None:
+        if off is not None:
             atomic_write_bytes(files["buffer"], lambda fh: model.save_replay_buffer(fh))
         if cfg.ppo is not None and cfg.ppo.normalize:
             atomic_write_bytes(files["vecnormalize"], lambda fh: pickle.dump(venv, fh))  # as VecNormalize.save
