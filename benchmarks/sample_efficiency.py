@@ -9,7 +9,7 @@ leaves a do-nothing optimum, e.g. MountainCarContinuous, that would make the thr
 The evaluation at a shaping step is taken before shaping; the rows ``qshaping@after`` use the evaluation
 right after shaping at that step instead (shaping uses no env steps).
 ``td3-ln`` is TD3 with LayerNorm critics; ``reward-shaping`` is TD3 on the reward plus the --heuristic program's
-bonus (``qshaping.reward_shaping.method``); ``sac`` and ``ppo`` are stable-baselines3's on the same protocol
+bonus (``qshaping.reward_shaping.method``); ``sac``, ``ppo`` (stable-baselines3) and ``crossq`` (sbx) run on the same protocol
 (``qshaping.baselines.sb3``). The method ``td3-warmup`` is TD3 whose first --warmup-updates updates move the critics only
 (``experimental.actor_warmup``): a control for the critic-only start that Q-shaping's hold and a dropped
 program's reset give TD3 (docs/results.md).
@@ -44,7 +44,7 @@ from qshaping.program import store_program
 from qshaping.reward_shaping.heuristic_reward import SHAPED_SUFFIX
 from qshaping.run import run_complete
 
-METHODS = ("td3", "qshaping", "td3-warmup", "td3-ln", "reward-shaping", "sac", "ppo")
+METHODS = ("td3", "qshaping", "td3-warmup", "td3-ln", "reward-shaping", "sac", "ppo", "crossq")
 
 
 def method_config(method: str, args: argparse.Namespace) -> RunConfig:
