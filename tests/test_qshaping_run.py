@@ -160,7 +160,8 @@ def test_every_config_field_with_help_has_exactly_one_flag_and_set_reaches_the_r
         cli.config_from_args(p.parse_args(["train", "--set", "experimental.warmup=3"]))
     with pytest.raises(ConfigError, match="SECTION.FIELD=VALUE"):
         cli.config_from_args(p.parse_args(["train", "--set", "tau=0.01"]))
-    assert set(SECTIONS) == {"td3", "eval", "shaping", "reward_shaping", "selection", "experimental"}
+    from qshaping.config import _NESTED
+    assert SECTIONS == _NESTED  # every section of config.json is reachable by --set
 
 
 def test_metaworld_tasks_default_to_their_recipe_under_the_users_options():
