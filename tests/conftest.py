@@ -13,7 +13,10 @@ import torch
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 torch.set_num_threads(1)
 
+import gymnasium as gym  # noqa: E402
+
 from qshaping.config import EvalConfig, RunConfig, TD3Config  # noqa: E402
+from qshaping.tasks import Task  # noqa: E402
 
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -30,6 +33,15 @@ def load_benchmark(name: str):
         return mod
     finally:
         sys.path.remove(str(BENCHMARKS))
+
+
+def pendulum_task() -> Task:
+    """A hand-built Pendulum-v1 task (the registry is not needed for these tests)."""
+    return Task(id="Pendulum-v1", suite="gymnasium", maker=lambda: gym.make("Pendulum-v1"), obs_dim=3, act_dim=1,
+                obs_descriptions=("cos(theta)", "sin(theta)", "angular velocity"),
+                act_descriptions=("torque in [-2, 2]",), summary="Swing the pendulum up.",
+                config_source=lambda: "", success_key=None, default_steps=1000, q_scale=100.0,
+                max_episode_steps=200)
 
 
 def tiny_config(**overrides) -> RunConfig:

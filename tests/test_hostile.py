@@ -20,9 +20,9 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import pendulum_task
 
 from qshaping.heuristics import sandbox
 from qshaping.heuristics.contract import check_program
@@ -30,7 +30,6 @@ from qshaping.heuristics.extract import MAX_PROGRAM_CHARS, MAX_REPLY_CHARS, NoCo
 from qshaping.heuristics.providers.base import code_from_source
 from qshaping.heuristics.sandbox import (REASONS, UNSAFE_ENV, SandboxError, SandboxLimits, _parse_status,
                                          isolation_info, run_heuristic, run_program)
-from qshaping.tasks.base import Task
 
 HOSTILE = Path(__file__).with_name("hostile")
 CORPUS = sorted(p for p in HOSTILE.glob("*.py"))
@@ -47,15 +46,6 @@ SWITCHES = {
 #: Outcomes that mean the sandbox lost control of the program (never acceptable for a contained program).
 LOST_CONTROL = ("timeout", "cpu_limit", "crashed", "internal_error")
 ESCAPES = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u202a-\u202e\u2066-\u2069]")
-
-
-def pendulum_task() -> Task:
-    """A hand-built Pendulum-v1 task (the registry is not needed here)."""
-    return Task(id="Pendulum-v1", suite="gymnasium", maker=lambda: gym.make("Pendulum-v1"), obs_dim=3, act_dim=1,
-                obs_descriptions=("cos(theta)", "sin(theta)", "angular velocity"),
-                act_descriptions=("torque in [-2, 2]",), summary="Swing the pendulum up.",
-                config_source=lambda: "", success_key=None, default_steps=1000, q_scale=100.0,
-                max_episode_steps=200)
 
 
 class Markers:

@@ -17,15 +17,14 @@ import time
 import uuid
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import pendulum_task
 
 from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.heuristics.sandbox import (
     REASONS, SandboxError, SandboxLimits, check_static, isolation_info, run_heuristic, run_program,
 )
-from qshaping.tasks.base import Task
 
 FAST = SandboxLimits(wall_seconds=8, cpu_seconds=4, memory_mb=400, max_output_mb=1, max_triples=1000)
 HEADER = 'import numpy as np\nTASK = "Pendulum-v1"\nOBS_DIM = 3\nACT_DIM = 1\n\n'
@@ -46,15 +45,6 @@ needs_seccomp = pytest.mark.skipif(not SECCOMP, reason="the seccomp filter is x8
 def program(body: str, header: str = HEADER) -> str:
     """A program with the template's constants and ``body`` (dedented)."""
     return header + textwrap.dedent(body).strip("\n") + "\n"
-
-
-def pendulum_task() -> Task:
-    """A hand-built Pendulum-v1 task (the registry is not needed for these tests)."""
-    return Task(id="Pendulum-v1", suite="gymnasium", maker=lambda: gym.make("Pendulum-v1"), obs_dim=3, act_dim=1,
-                obs_descriptions=("cos(theta)", "sin(theta)", "angular velocity"),
-                act_descriptions=("torque in [-2, 2]",), summary="Swing the pendulum up.",
-                config_source=lambda: "", success_key=None, default_steps=1000, q_scale=100.0,
-                max_episode_steps=200)
 
 
 def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
