@@ -543,9 +543,12 @@ def test_writing_outside_is_refused_by_seccomp(outside):
 
 
 def test_writing_outside_is_impossible_in_the_minimal_root(outside):
-    # Without the system-call filter the open() happens, but the folder does not exist in the sandbox.
+    # Without the system-call filter the open() happens, but the folder does not exist in the sandbox, or (when
+    # the interpreter or the venv lives under the same parent, e.g. a checkout in /tmp) a parent folder that the
+    # minimal root creates for their mounts is not the child's to enter or write. The canary stays untouched
+    # either way (the fixture checks it).
     err = expect("runtime_error", outside.fill(program(WRITE_OUTSIDE)), **NO_GUARDS_NO_SECCOMP)
-    assert "FileNotFoundError" in err.message or "Read-only file system" in err.message
+    assert any(why in err.message for why in ("FileNotFoundError", "Read-only file system", "Permission denied"))
 
 
 # ------------------------------------------------------------------------------------------------------------
