@@ -34,16 +34,16 @@ SHARED = ("heuristic",)  # fields of several sections behind one flag (each meth
 
 
 def _fields(section: Optional[str]) -> Iterator[dataclasses.Field]:
+    """The fields of a section (``None``: the run-level ones) that have help text, so a flag."""
     cls = RunConfig if section is None else SECTIONS[section]
-    hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         if f.metadata.get("help") and (section is not None or f.name in RUN_FIELDS):
-            yield _typed(f, hints[f.name])
+            yield f
 
 
-def _typed(f: dataclasses.Field, hint: Any) -> dataclasses.Field:
-    f.type = hint  # resolved annotation (the module uses postponed evaluation)
-    return f
+def _type(section: Optional[str], f: dataclasses.Field) -> Any:
+    """A field's annotation, resolved (config.py uses postponed evaluation, so ``f.type`` is a string)."""
+    return typing.get_type_hints(RunConfig if section is None else SECTIONS[section])[f.name]
 
 
 def flag_name(section: Optional[str], f: dataclasses.Field) -> str:
@@ -72,14 +72,15 @@ def _add(group: argparse._ArgumentGroup, section: Optional[str], f: dataclasses.
     help_ = f"{f.metadata['help']} (default {_default(section, f)!r}" + \
         (_recipe_values(section, f.name) if section else "") + ")"
     kw: dict[str, Any] = dict(dest=dest(section, f), default=None, help=help_.replace("%", "%%"))
-    if f.type is bool:
+    hint = _type(section, f)
+    if hint is bool:
         group.add_argument(flag_name(section, f), action=argparse.BooleanOptionalAction, **kw)
         return
-    origin = typing.get_origin(f.type)
+    origin = typing.get_origin(hint)
     if origin is tuple:
-        group.add_argument(flag_name(section, f), nargs="+", type=typing.get_args(f.type)[0], metavar="N", **kw)
+        group.add_argument(flag_name(section, f), nargs="+", type=typing.get_args(hint)[0], metavar="N", **kw)
         return
-    base = f.type if origin is None else next(a for a in typing.get_args(f.type) if a is not type(None))
+    base = hint if origin is None else next(a for a in typing.get_args(hint) if a is not type(None))
     if f.name == "method":
         kw["choices"] = RunConfig.METHODS
     group.add_argument(flag_name(section, f), type=base, metavar=f.name.upper(), **kw)
