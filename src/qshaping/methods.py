@@ -5,7 +5,8 @@
 - ``qshaping``: :class:`qshaping.algorithm.QShaping` (Algorithm 1's shaping, hold, anneal, trust check).
 - ``reward-shaping``: TD3 on the task's reward plus the heuristic's bonus (``qshaping.reward_shaping.method``:
   its own task, built from the run folder; no hooks).
-- ``sac``, ``ppo``: stable-baselines3's, on the same protocol (``qshaping.baselines.sb3.SB3Run``).
+- ``sac``, ``ppo`` (stable-baselines3) and ``crossq`` (sbx): their own training loop on the same protocol
+  (``qshaping.baselines.sb3.SB3Run``: the same run folder, evaluation and checkpoints).
 - any method with ``cfg.selection``: :class:`qshaping.algorithm.Selection` (best ``keep`` of the population).
 - ``cfg.experimental``'s variants, if any (``qshaping.experimental``).
 """
@@ -19,9 +20,11 @@ from typing import Any, Optional, Sequence
 from qshaping import experimental
 from qshaping.algorithm import QShaping, Selection
 from qshaping.config import RunConfig
-from qshaping.reward_shaping import method as reward_shaping
 from qshaping.baselines import sb3
+from qshaping.reward_shaping import method as reward_shaping
 from qshaping.run import Hook, RunError, Trainer
+
+Run = "Trainer | sb3.SB3Run"  # what create_run / resume_run return: prepare(), train(), run_dir, cfg, t
 
 
 def hooks_for(cfg: RunConfig) -> list[Hook]:
@@ -32,7 +35,7 @@ def hooks_for(cfg: RunConfig) -> list[Hook]:
     return hooks + list(experimental.hooks_for(cfg.experimental))
 
 
-def create_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> Trainer:
+def create_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> Run:
     """A new run of ``cfg``'s method in ``run_dir``."""
     if cfg.method in sb3.METHODS:
         if cfg.selection is not None:
@@ -43,7 +46,7 @@ def create_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = No
     return Trainer.create(cfg, run_dir, hooks_for(cfg), argv=argv)
 
 
-def resume_run(run_dir: Path, steps: Optional[int] = None) -> Trainer:
+def resume_run(run_dir: Path, steps: Optional[int] = None) -> Run:
     """Continue (or, with ``steps``, extend) the run in ``run_dir``, whatever its method."""
     if (Path(run_dir) / sb3.PROGRESS).exists():
         return sb3.SB3Run.resume(run_dir, steps)
@@ -52,7 +55,7 @@ def resume_run(run_dir: Path, steps: Optional[int] = None) -> Trainer:
     return Trainer.resume(run_dir, hooks_for, steps=steps)
 
 
-def open_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> Trainer:
+def open_run(cfg: RunConfig, run_dir: Path, argv: Optional[Sequence[str]] = None) -> Run:
     """Resume the run in ``run_dir`` if there is one, else create it from ``cfg`` (with its method's hooks)."""
     if (Path(run_dir) / "config.json").exists():
         return resume_run(run_dir)
