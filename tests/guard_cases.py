@@ -27,6 +27,7 @@ import torch
 
 torch.set_num_threads(1)
 
+from conftest import crash_training  # noqa: E402  (tests/ is this script's folder)
 from qshaping import cli  # noqa: E402
 from qshaping.methods import event_log, hooks_for, open_run  # noqa: E402
 from qshaping.run import Trainer, read_metrics  # noqa: E402
@@ -56,10 +57,6 @@ CASES: dict[str, list[str]] = {
 RESUME_CASE, RESUME_CRASH_AT = "qs-pendulum", 870  # in the hold (400-1000), 70 steps after a checkpoint
 
 
-class _Crash(Exception):
-    pass
-
-
 def _train(args: list[str], run_dir: Path, crash_at: int | None = None) -> None:
     cfg = cli.config_from_args(cli.build_parser().parse_args(["train", *TINY, *args]))
     tr = open_run(cfg, run_dir)
@@ -67,20 +64,7 @@ def _train(args: list[str], run_dir: Path, crash_at: int | None = None) -> None:
     if crash_at is None:
         tr.train()
         return
-    real_step = Trainer.step
-
-    def step(self):
-        if self.t == crash_at:
-            raise _Crash()
-        real_step(self)
-
-    Trainer.step = step
-    try:
-        tr.train()
-    except _Crash:
-        pass
-    finally:
-        Trainer.step = real_step
+    crash_training(tr, crash_at)  # a kill between checkpoints: nothing after the last one is saved
     Trainer.resume(run_dir, hooks_for).train()
 
 

@@ -48,13 +48,12 @@ def store_program(run_dir: Path, code: str) -> Path:
     return program
 
 
-def record_isolation(run_dir: Path) -> None:
-    """Add the isolation the program ran under (``heuristics.sandbox.isolation_record``) to provenance.json."""
-    from qshaping.heuristics.sandbox import isolation_record
-
+def record_isolation(run_dir: Path, hs: HeuristicSet) -> None:
+    """Add the isolation the program ran under (the set's ``provenance["isolation"]``, written by
+    ``heuristics.sandbox.run_heuristic``) to provenance.json."""
     path = Path(run_dir) / "provenance.json"
     prov = json.loads(path.read_text()) if path.exists() else {}
-    prov["sandbox"] = isolation_record()
+    prov["sandbox"] = hs.provenance["isolation"]
     atomic_write_text(path, json.dumps(prov, indent=2) + "\n")
 
 
@@ -90,7 +89,7 @@ def heuristic_set(trainer: Trainer, sc: ShapingConfig, name: str) -> tuple[Heuri
         hs = run_heuristic(code, trainer.task, states, trainer.cfg.seed)
     except SandboxError as e:
         raise RunError(f"the heuristic program failed on visited states ({e.reason}): {e.message}") from e
-    record_isolation(trainer.run_dir)
+    record_isolation(trainer.run_dir, hs)
     hs = dataclasses.replace(hs, provenance={**hs.provenance, "program": f"{HEURISTIC_DIR}/{PROGRAM}",
                                              "step": trainer.t, "provider": sc.heuristic, "n_states": len(states)})
     hs.save(path)

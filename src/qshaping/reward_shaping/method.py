@@ -60,7 +60,7 @@ def create_run(cfg: RunConfig, run_dir: Path, hooks: Sequence = (), argv: Option
     spec = RewardShapingSpec(base_task=task.id, weight=rs.weight, gamma=cfg.td3.gamma, k=rs.k, support=rs.support,
                              source=rs.heuristic)
     trainer = create_reward_shaped_run(cfg, run_dir, spec, hs, hooks, program=code, argv=argv)
-    record_isolation(run_dir)
+    record_isolation(run_dir, hs)
     return trainer
 
 
