@@ -316,3 +316,17 @@ def test_a_grid_copies_the_cells_another_grid_finished_with_the_same_configurati
     assert G.reusable_cells(cells, tmp_path / "second" / "runs", [first]) == []
     with pytest.raises(G.GridError, match="no grid there"):
         G.reusable_cells(cells, tmp_path / "second" / "runs", [tmp_path / "nowhere"])
+
+
+def test_the_report_lists_a_failed_cell_with_its_error_and_groups_the_other_missing_cells_by_seed():
+    from qshaping.experiments.report import missing_cell_lines
+
+    def row(seed, status="pending", error=None, method="td3"):
+        return {"key": f"Pendulum-v1/{method}/default/-/s{seed}", "seed": seed, "status": status, "error": error}
+
+    lines = missing_cell_lines([row(200), row(0), row(100, "failed", "ValueError: bad\ntraceback"),
+                                row(300, "running"), row(0, method="sac")])
+    assert lines == ["- `Pendulum-v1/td3/default/-/s100`: failed (ValueError: bad)",
+                     "- `Pendulum-v1/td3/default/-`: pending, seeds 0, 200",
+                     "- `Pendulum-v1/td3/default/-`: running, seed 300",
+                     "- `Pendulum-v1/sac/default/-`: pending, seed 0"]

@@ -259,6 +259,21 @@ def _table(head: Sequence[str], rows: Sequence[Sequence[Any]]) -> list[str]:
         ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
 
 
+def missing_cell_lines(missing: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Markdown list items for the cells a report leaves out: a cell with an error on a line of its own (with
+    the error's first line), the others one line per task/method/variant/provider and status, with their seeds."""
+    lines, groups = [], {}
+    for r in missing:
+        if r["error"]:
+            lines.append(f"- `{r['key']}`: {r['status']} ({r['error'].splitlines()[0]})")
+        else:
+            groups.setdefault((r["key"].rsplit("/", 1)[0], r["status"]), []).append(r["seed"])
+    for (head, status), seeds in groups.items():
+        lines.append(f"- `{head}`: {status}, seed{'s' if len(seeds) > 1 else ''} "
+                     + ", ".join(str(s) for s in sorted(seeds)))
+    return lines
+
+
 def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refresh_llm: bool = False,
                  llm_providers: Sequence[str] = LLM_PROVIDERS, reps: int = 2000) -> dict[str, Path]:
     """Write ``<out>/report/``: report.md, report.html, the PNGs and summary.json; returns their paths.
@@ -286,10 +301,7 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
                      + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) + ".", ""]
     missing = [r for r in rows if r["status"] != "done" and r["same_as"] is None]
     if missing:
-        md += ["**Missing cells** (not in any number below):", ""]
-        md += [f"- `{r['key']}`: {r['status']}" + (f" ({(r['error'] or '').splitlines()[0]})" if r["error"] else "")
-               for r in missing]
-        md.append("")
+        md += ["**Missing cells** (not in any number below):", "", *missing_cell_lines(missing), ""]
     if preset.skipped_methods:
         md += [f"Optional methods not run (their package is not installed): {', '.join(preset.skipped_methods)}.", ""]
 
