@@ -222,7 +222,8 @@ def test_a_cell_held_by_another_process_is_left_to_it_and_a_second_driver_is_ref
 
 def test_a_cell_shows_running_only_while_a_process_holds_it(tmp_path):
     """A cell whose last attempt never ended is "running" while its lock is held and "pending" once its
-    process is gone (killed under an earlier driver), so `grid status` never counts a dead cell as running."""
+    process is gone (killed under an earlier driver), so `grid status` and the report never count a dead cell as
+    running."""
     import fcntl
 
     cell = G.expand(tiny_preset(methods=("td3",)))[0]
@@ -237,8 +238,10 @@ def test_a_cell_shows_running_only_while_a_process_holds_it(tmp_path):
         fcntl.flock(held, fcntl.LOCK_EX)
         store.index(run_dir, cell.key)
         assert store.rows()[0]["status"] == "running"
-    store.index(run_dir, cell.key)
-    assert store.rows()[0]["status"] == "pending"
+        assert open_store(tmp_path).rows()[0]["status"] == "running"
+    # the process is gone and nothing re-indexed the cell: opening the store (status, report) reads it again
+    assert store.rows()[0]["status"] == "running"
+    assert open_store(tmp_path).rows()[0]["status"] == "pending"
 
 
 def test_pool_workers_die_with_their_driver(tmp_path):

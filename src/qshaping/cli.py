@@ -247,8 +247,7 @@ def cmd_grid_status(args: argparse.Namespace) -> int:
         store.close()
         by: dict[str, list] = {}
         for r in rows:
-            status = r["status"] if r["status"] != "running" or alive else "left"  # a killed grid's cells
-            by.setdefault("left" if status == "pending" else status, []).append(r)
+            by.setdefault("left" if r["status"] == "pending" else r["status"], []).append(r)
         print(f"{out}: {len(rows)} cells; " + ", ".join(f"{k} {len(v)}" for k, v in sorted(by.items()))
               + ("" if alive else " (no grid running)"))
         for r in by.get("running", []):

@@ -202,7 +202,10 @@ class ResultsStore:
 
 
 def open_store(out: Path) -> ResultsStore:
-    """The store of the grid in ``out``; rebuilt from the run folders (and ``grid.json``) if it is missing."""
+    """The store of the grid in ``out``; rebuilt from the run folders (and ``grid.json``) if it is missing.
+
+    A cell the store lists as running is read again from its folder, so a cell whose process died since (a
+    killed or paused grid) reads as pending or failed, never as running."""
     from qshaping.experiments.grid import STORE_FILE, expand, read_grid_file
 
     path = Path(out) / STORE_FILE
@@ -212,4 +215,6 @@ def open_store(out: Path) -> ResultsStore:
         preset = read_grid_file(out)
         store.sync(expand(preset), Path(out) / "runs")
         store.refresh_thresholds(preset)
+    for r in store.rows("status = 'running'"):
+        store.index(Path(r["run_dir"]), r["key"])
     return store
