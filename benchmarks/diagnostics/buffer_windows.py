@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from qshaping.run import latest_checkpoint
 from qshaping.tasks import get_task
 
 
@@ -29,9 +30,11 @@ def main() -> None:
     for run in args.runs:
         cfg = json.loads((run / "config.json").read_text())
         suite = get_task(cfg["task"].split("+")[0]).suite
-        step = json.loads((run / "checkpoints" / "latest.json").read_text())["step"]
-        ck = torch.load(next((run / "checkpoints").glob(f"ckpt-{step:09d}-*.pt")), map_location="cpu",
-                        weights_only=False)
+        path = latest_checkpoint(run)
+        if path is None:
+            raise SystemExit(f"{run}: no checkpoint (a copied grid cell keeps none)")
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        step = int(ck["t"])
         b = ck["buffer"]
         n = int(b["size"])
         if n != step:

@@ -21,7 +21,6 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +28,7 @@ import torch
 
 from qshaping.reward_shaping import read_reward_shaping
 from qshaping.reward_shaping.heuristic_reward import HeuristicQEstimator
+from qshaping.run import latest_checkpoint
 from qshaping.tasks import get_task
 
 
@@ -53,9 +53,11 @@ def main() -> None:
         space = get_task(spec.base_task).make().action_space
         est = HeuristicQEstimator(hs, space.low, space.high, k=spec.k, support=spec.support)
         scale = spec.weight * (1.0 - spec.gamma)
-        step = json.loads((run / "checkpoints" / "latest.json").read_text())["step"]
-        ck = torch.load(next((run / "checkpoints").glob(f"ckpt-{step:09d}-*.pt")), map_location="cpu",
-                        weights_only=False)
+        path = latest_checkpoint(run)
+        if path is None:
+            raise SystemExit(f"{run}: no checkpoint (a copied grid cell keeps none)")
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        step = int(ck["t"])
         print(f"{run}: step {step}, {est.n_triples} triples, bandwidth {est.bandwidth:.3f}, "
               f"bonus = {scale:g} * Q_hat")
         for m in range(int(ck["buffer"]["n_members"])):
