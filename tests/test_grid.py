@@ -288,12 +288,19 @@ def test_cells_run_seed_by_seed(tmp_path, monkeypatch):
 
 def test_a_grid_copies_the_cells_another_grid_finished_with_the_same_configuration(tmp_path, monkeypatch):
     """--reuse: a cell that another grid finished with the same configuration is copied (without its
-    checkpoints), not trained; a cell whose configuration differs (another budget) is trained."""
+    checkpoints), not trained, even where its config.json predates a field; a cell whose configuration differs
+    (another budget) is trained."""
     from qshaping.run import read_metrics, run_complete
 
     _inline(monkeypatch)
     first = tmp_path / "first"
     assert G.run_grid(tiny_preset(methods=("td3",)), first, workers=1, say=lambda _: None) == {"done": 1}
+    # a field added after the cell was trained, at the value it had then, does not hide the cell
+    (path := next((first / "runs").iterdir()) / "config.json").write_text(json.dumps(
+        {**(c := json.loads(path.read_text())), "experimental": {k: v for k, v in c["experimental"].items()
+                                                                 if k != "actor_warmup"}}))
+    (rec := path.parent / G.CELL_FILE).write_text(json.dumps({**json.loads(rec.read_text()),
+                                                             "config_hash": "hash-before-the-field"}))
     # the second grid: the same td3 cell, and td3 at another budget on a second task
     second = tiny_preset(name="second", methods=("td3",), tasks=("Pendulum-v1", "MountainCarContinuous-v0"),
                          budget={"Pendulum-v1": 400, "gymnasium": 200},

@@ -171,3 +171,48 @@ def _chain(env):
     while env is not None:
         yield env
         env = getattr(env, "env", None)
+
+
+def test_relabelling_refits_the_bonus_on_the_members_states_and_resumes_after_a_kill(tmp_path):
+    """`--rs-relabel-at`: at each step the program labels the members' visited states again, the bonus is refit
+    on every set so far (the set and its step are in the folder, the phase in events.jsonl), and runs killed
+    before and after a relabelling resume to the uninterrupted run's numbers."""
+    from conftest import crash_training
+
+    from qshaping import cli
+    from qshaping.methods import create_run, event_log, resume_run
+    from qshaping.reward_shaping.heuristic_reward import relabel_set_path
+
+    cfg = cli.config_from_args(cli.build_parser().parse_args(
+        ["train", "--task", "Pendulum-v1", "--method", "reward-shaping", "--heuristic", "library",
+         "--steps", "400", "--hidden", "16", "16", "--batch-size", "16", "--learning-starts", "100",
+         "--eval-every", "200", "--eval-episodes", "1", "--rs-n-states", "150", "--rs-weight", "10",
+         "--checkpoint-every", "100", "--rs-relabel-at", "200", "300"]))
+    assert cfg.reward_shaping.relabel_at == (200, 300)
+    full = create_run(cfg, tmp_path / "full")
+    first = full.task.maker.estimator.n_triples
+    full.train()
+    steps = [int(HeuristicSet.load(relabel_set_path(tmp_path / "full", i)).provenance["step"]) for i in (1, 2)]
+    assert steps == [200, 300]
+    phases = [e for e in event_log(tmp_path / "full") if e["event"].startswith("relabel")]
+    assert len(phases) == 2 and full.task.maker.estimator.n_triples > first
+    crash_training(create_run(cfg, tmp_path / "crashed"), 250)  # resumes at 200, after the first relabelling
+    crash_training(resume_run(tmp_path / "crashed"), 333)  # resumes at 300, after the second
+    resumed = resume_run(tmp_path / "crashed")
+    assert resumed.t == 300 and resumed.task.maker.estimator.n_triples == full.task.maker.estimator.n_triples
+    resumed.train()
+    assert read_metrics(tmp_path / "crashed") == read_metrics(tmp_path / "full")
+
+
+def test_relabelling_before_the_first_set_is_refused_and_metaworld_relabels_at_q_shapings_phases():
+    from qshaping.config import ConfigError
+    from qshaping.recipes import default_config
+
+    with pytest.raises(ConfigError, match="relabel_at"):
+        default_config("Pendulum-v1", "reward-shaping", reward_shaping={"relabel_at": (5_000,)})
+    with pytest.raises(ConfigError, match="increasing"):
+        default_config("Pendulum-v1", "reward-shaping", reward_shaping={"relabel_at": (9_000, 7_000)})
+    assert default_config("Pendulum-v1", "reward-shaping").reward_shaping.relabel_at == ()
+    mw_rs = default_config("door-close", "reward-shaping").reward_shaping
+    mw_qs = default_config("door-close", "qshaping").shaping
+    assert mw_rs.relabel_at == mw_qs.at[1:] and len(mw_rs.relabel_at) == 3

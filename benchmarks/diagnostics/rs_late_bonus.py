@@ -1,9 +1,10 @@
 """What a reward-shaping run's bonus pays at the end of training, at the states the run itself visited.
 
 ``--method reward-shaping`` pays TD3 ``weight * (1 - gamma) * Q_hat(s, a)``, a k-nearest-neighbour estimate
-built from the heuristic's triples on the states of the first ``learning_starts`` random steps, falling to a
-Q = 0 prior far from them. This script reads a finished run folder (its ``reward_shaping/`` set and its last
-checkpoint's replay buffer, so it must not be a copied grid cell, which has no checkpoints), takes each
+built from the heuristic's triples on the states of the first ``learning_starts`` random steps (and of each
+relabelling, ``reward_shaping.relabel_at``), falling to a Q = 0 prior far from them. This script reads a
+finished run folder (its ``reward_shaping/`` sets and its last checkpoint's replay buffer, so it must not be a
+copied grid cell, which has no checkpoints), rebuilds the bonus as it was at that checkpoint, takes each
 member's last ``--states`` transitions, and prints
 
   * how far those (state, action) points are from the nearest labelled triple, in bandwidths,
@@ -26,10 +27,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from qshaping.reward_shaping import read_reward_shaping
-from qshaping.reward_shaping.heuristic_reward import HeuristicQEstimator
+from qshaping.reward_shaping import shaped_task_from_run
 from qshaping.run import latest_checkpoint
-from qshaping.tasks import get_task
 
 
 def last_transitions(buffer: dict, member: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -49,15 +48,14 @@ def main() -> None:
     args = p.parse_args()
     rng = np.random.default_rng(args.seed)
     for run in args.runs:
-        spec, hs = read_reward_shaping(run)
-        space = get_task(spec.base_task).make().action_space
-        est = HeuristicQEstimator(hs, space.low, space.high, k=spec.k, support=spec.support)
-        scale = spec.weight * (1.0 - spec.gamma)
         path = latest_checkpoint(run)
         if path is None:
             raise SystemExit(f"{run}: no checkpoint (a copied grid cell keeps none)")
         ck = torch.load(path, map_location="cpu", weights_only=False)
         step = int(ck["t"])
+        shaped, base = shaped_task_from_run(run, step)
+        est, space = shaped.maker.estimator, base.make().action_space
+        scale = shaped.maker.weight * (1.0 - shaped.maker.gamma)
         print(f"{run}: step {step}, {est.n_triples} triples, bandwidth {est.bandwidth:.3f}, "
               f"bonus = {scale:g} * Q_hat")
         for m in range(int(ck["buffer"]["n_members"])):

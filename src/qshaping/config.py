@@ -169,12 +169,18 @@ class RewardShapingConfig:
 
     heuristic: str = opt("library", HEURISTIC_HELP, "heuristic")  # one --heuristic flag for both methods
     weight: float = opt(1.0, "weight of the reward bonus", "rs-weight")
-    n_states: int = opt(2_000, "states of the first learning_starts random-action steps handed to the program",
-                        "rs-n-states")
+    n_states: int = opt(2_000, "states handed to the program at each labelling (the first: those of the "
+                               "learning_starts random-action steps)", "rs-n-states")
     k: int = opt(8, "nearest triples in the bonus's Q estimate", "rs-k")
     support: float = opt(3.0, "distance (in bandwidths) at which a lone triple's estimate halves", "rs-support")
+    relabel_at: tuple[int, ...] = opt((), "per-agent steps at which the program labels the members' visited states "
+                                          "again and the bonus is refit on every set so far (the MetaWorld recipe: "
+                                          "Q-shaping's re-shaping steps)", "rs-relabel-at")
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "relabel_at", tuple(int(a) for a in self.relabel_at))
+        _require(all(a >= 1 for a in self.relabel_at) and list(self.relabel_at) == sorted(set(self.relabel_at)),
+                 f"reward_shaping.relabel_at must be increasing positive steps, got {self.relabel_at}")
         _require(math.isfinite(self.weight), f"reward_shaping.weight must be finite, got {self.weight!r}")
         for name in ("n_states", "k"):
             _require(getattr(self, name) >= 1, f"reward_shaping.{name} must be >= 1, got {getattr(self, name)}")
@@ -370,6 +376,10 @@ class RunConfig:
             _require(self.reward_design.candidate_steps > self.td3.learning_starts,
                      f"reward_design.candidate_steps ({self.reward_design.candidate_steps}) must exceed "
                      f"td3.learning_starts ({self.td3.learning_starts}): a candidate must train to be compared")
+        if self.reward_shaping is not None and self.reward_shaping.relabel_at:
+            _require(self.reward_shaping.relabel_at[0] > self.td3.learning_starts,
+                     f"reward_shaping.relabel_at ({self.reward_shaping.relabel_at}) must come after "
+                     f"td3.learning_starts ({self.td3.learning_starts}): the first set labels those steps' states")
         if self.selection is not None:
             _require(self.selection.keep < self.population,
                      f"selection.keep ({self.selection.keep}) must be smaller than population ({self.population})")

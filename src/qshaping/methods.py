@@ -4,7 +4,8 @@
   ``td3-ln``: TD3 with LayerNorm critics (``recipes.METHOD_TD3``).
 - ``qshaping``: :class:`qshaping.algorithm.QShaping` (Algorithm 1's shaping, hold, anneal, trust check).
 - ``reward-shaping``: TD3 on the task's reward plus the heuristic's bonus (``qshaping.reward_shaping.method``:
-  its own task, built from the run folder; no hooks).
+  its own task, built from the run folder; :class:`~qshaping.reward_shaping.method.Relabel` where
+  ``reward_shaping.relabel_at`` names steps).
 - ``sac``, ``ppo`` (stable-baselines3) and ``crossq`` (sbx): their own training loop on the same protocol
   (``qshaping.baselines.sb3.SB3Run``: the same run folder, evaluation and checkpoints).
 - ``eureka``, ``text2reward``: :class:`qshaping.reward_design.method.RewardDesign` (rounds of candidate reward
@@ -33,6 +34,8 @@ Run = "Trainer | sb3.SB3Run"  # what create_run / resume_run return: prepare(), 
 def hooks_for(cfg: RunConfig) -> list[Hook]:
     """The hooks of a run, in the order the loop calls them."""
     hooks: list[Hook] = [QShaping(cfg.shaping)] if cfg.method == "qshaping" else []
+    if cfg.reward_shaping is not None and cfg.reward_shaping.relabel_at:
+        hooks.append(reward_shaping.Relabel(cfg.reward_shaping))
     if cfg.method in RunConfig.REWARD_DESIGN_METHODS:
         hooks.append(RewardDesign(cfg))
     if cfg.selection is not None:

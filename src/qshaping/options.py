@@ -17,7 +17,7 @@ from typing import Any, Iterator, Optional
 
 from qshaping.config import (ConfigError, CrossQConfig, EvalConfig, ExperimentalConfig, PPOConfig, RewardDesignConfig,
                              RewardShapingConfig, RunConfig, SACConfig, SelectionConfig, ShapingConfig, TD3Config)
-from qshaping.recipes import RECIPES, default_config
+from qshaping.recipes import RECIPE_SECTIONS, RECIPES, default_config
 
 SECTIONS: dict[str, type] = {"td3": TD3Config, "eval": EvalConfig, "shaping": ShapingConfig,
                              "reward_shaping": RewardShapingConfig, "reward_design": RewardDesignConfig,
@@ -66,7 +66,7 @@ def _default(section: Optional[str], f: dataclasses.Field) -> Any:
 
 def _recipe_values(section: str, name: str) -> str:
     vals = [f"{r.name}: {getattr(r, section)[name]}" for r in RECIPES.values()
-            if section in ("td3", "shaping") and name in getattr(r, section)]
+            if section in RECIPE_SECTIONS and name in getattr(r, section)]
     return f"; {', '.join(vals)}" if vals else ""
 
 
@@ -155,13 +155,13 @@ flag of their own are set with `--set SECTION.FIELD=VALUE`.
 
 def options_table(markdown: bool = False) -> str:
     """Every option: its flag, default and recipe values (``qshaping options``; docs/options.md)."""
-    lines = [MARKDOWN_INTRO, "| option | flag | default | " + " | ".join(r.name for r in RECIPES.values() if r.td3 or r.shaping)
-             + " | what it does |", "|---|---|---|" + "---|" * sum(1 for r in RECIPES.values() if r.td3 or r.shaping)
-             + "---|"] if markdown else []
+    recipes = [r for r in RECIPES.values() if any(getattr(r, s) for s in RECIPE_SECTIONS)]
+    lines = [MARKDOWN_INTRO, "| option | flag | default | " + " | ".join(r.name for r in recipes)
+             + " | what it does |", "|---|---|---|" + "---|" * len(recipes) + "---|"] if markdown else []
     for section in (None, *SECTIONS):
         for f in _fields(section):
-            recipe_cols = [str(getattr(r, section, {}).get(f.name, "")) if section in ("td3", "shaping") else ""
-                           for r in RECIPES.values() if r.td3 or r.shaping]
+            recipe_cols = [str(getattr(r, section).get(f.name, "")) if section in RECIPE_SECTIONS else ""
+                           for r in recipes]
             flag = flag_name(section, f) if section != "experimental" else f"--set experimental.{f.name}=V"
             key = dest(section, f)
             if markdown:
@@ -169,7 +169,6 @@ def options_table(markdown: bool = False) -> str:
                              + " | ".join(f"`{c}`" if c else "" for c in recipe_cols)
                              + f" | {f.metadata['help'].replace('|', chr(92) + '|')} |")
             else:
-                extra = "".join(f"  [{r.name}: {c}]" for r, c in zip(
-                    [r for r in RECIPES.values() if r.td3 or r.shaping], recipe_cols) if c)
+                extra = "".join(f"  [{r.name}: {c}]" for r, c in zip(recipes, recipe_cols) if c)
                 lines.append(f"{key:32s} {flag:36s} {_default(section, f)!r}{extra}\n    {f.metadata['help']}")
     return "\n".join(lines) + "\n"

@@ -67,6 +67,16 @@ def prepare_program(trainer: Trainer, sc: ShapingConfig) -> Path:
     return store_program(trainer.run_dir, code)
 
 
+def label_states(code: str, task: Task, states: np.ndarray, seed: int) -> HeuristicSet:
+    """The program's (s, a, Q) set on ``states``, run in the sandbox (:class:`RunError` if it fails there)."""
+    from qshaping.heuristics.sandbox import SandboxError, run_heuristic
+
+    try:
+        return run_heuristic(code, task, states, seed)
+    except SandboxError as e:
+        raise RunError(f"the heuristic program failed on visited states ({e.reason}): {e.message}") from e
+
+
 def visited_states(trainer: Trainer, n: int, name: str) -> np.ndarray:
     """Up to ``n`` states pooled from every live member's replay buffer, drawn by a stream named after the phase."""
     pooled = np.concatenate([trainer.buffer.states(p) for p in range(len(trainer.member_ids))])
@@ -81,14 +91,9 @@ def heuristic_set(trainer: Trainer, sc: ShapingConfig, name: str) -> tuple[Heuri
     path = trainer.run_dir / rel
     if path.exists():
         return HeuristicSet.load(path), rel
-    from qshaping.heuristics.sandbox import SandboxError, run_heuristic
-
     code = prepare_program(trainer, sc).read_text()
     states = visited_states(trainer, sc.n_states, name)
-    try:
-        hs = run_heuristic(code, trainer.task, states, trainer.cfg.seed)
-    except SandboxError as e:
-        raise RunError(f"the heuristic program failed on visited states ({e.reason}): {e.message}") from e
+    hs = label_states(code, trainer.task, states, trainer.cfg.seed)
     record_isolation(trainer.run_dir, hs)
     hs = dataclasses.replace(hs, provenance={**hs.provenance, "program": f"{HEURISTIC_DIR}/{PROGRAM}",
                                              "step": trainer.t, "provider": sc.heuristic, "n_states": len(states)})

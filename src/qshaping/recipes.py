@@ -7,7 +7,8 @@ configuration with :func:`default_config`; ``qshaping options`` prints every def
 - ``metaworld``: re-shaping on the shaped policy's own states (4 phases), no Eq. 1 (the literal heuristic Q
   fights the TD targets there), a balanced Eq. 2 anchor whose annealing is gated on the training return; and a
   backbone with 20-step TD targets and policy delay 8 for every method alike (docs/algorithm.md, measured in
-  docs/results.md).
+  docs/results.md). The reward-shaping baseline asks the program about the members' states at the same steps
+  (``reward_shaping.relabel_at``), so both methods get the same number of program calls on their own states.
 """
 
 from __future__ import annotations
@@ -27,13 +28,16 @@ class Recipe:
     name: str
     td3: Mapping[str, Any] = field(default_factory=dict)
     shaping: Mapping[str, Any] = field(default_factory=dict)
+    reward_shaping: Mapping[str, Any] = field(default_factory=dict)
 
 
+RECIPE_SECTIONS = ("td3", "shaping", "reward_shaping")  # the config sections a recipe may set
+METAWORLD_PHASES = (5_000, 7_500, 10_000, 12_500)  # Q-shaping's phases; reward shaping relabels at the later ones
 RECIPES: dict[str, Recipe] = {r.name: r for r in (
     Recipe("classic"),
     Recipe("metaworld", td3={"n_step": 20, "policy_delay": 8},
-           shaping={"at": (5_000, 7_500, 10_000, 12_500), "q_shaping": False, "anneal_q_balance": 2.5,
-                    "anneal_gate": 0.8}),
+           shaping={"at": METAWORLD_PHASES, "q_shaping": False, "anneal_q_balance": 2.5, "anneal_gate": 0.8},
+           reward_shaping={"relabel_at": METAWORLD_PHASES[1:]}),
 )}
 QSHAPING_POPULATION = 20  # Algorithm 1: 20 agents, the better half kept at SelectionConfig.at
 # Baselines that are TD3 with a changed backbone (a named method, so that reports show them on their own).
@@ -77,7 +81,7 @@ def default_config(task: str, method: str = "td3", *, steps: Optional[int] = Non
                      population=population, td3=td3_cfg, eval=EvalConfig(**dict(eval)),
                      checkpoint_every=checkpoint_every, device=device,
                      shaping=ShapingConfig(**{**recipe.shaping, **dict(shaping)}) if qshaping else None,
-                     reward_shaping=RewardShapingConfig(**dict(reward_shaping)) if method == "reward-shaping" else None,
+                     reward_shaping=RewardShapingConfig(**{**recipe.reward_shaping, **dict(reward_shaping)}) if method == "reward-shaping" else None,
                      reward_design=RewardDesignConfig(**{**METHOD_REWARD_DESIGN.get(method, {}),
                                                          **dict(reward_design)})
                      if method in RunConfig.REWARD_DESIGN_METHODS else None,

@@ -395,7 +395,8 @@ REUSE_SKIPPED = ("checkpoints", "tb", CELL_LOCK)  # not copied: large or of the 
 
 def reusable_cells(cells: Sequence[Cell], runs_root: Path, sources: Sequence[Path]) -> list[tuple[Cell, Path]]:
     """``(cell, finished run folder)`` for every cell of this grid that is not started here and that a grid in
-    ``sources`` has finished with the same configuration (config hash and ``config.json``)."""
+    ``sources`` has finished with the same configuration: its ``config.json`` read with today's defaults for
+    the fields it predates (so a field added since, at the value it had before, does not hide a cell)."""
     from qshaping.run import run_complete
 
     finished: dict[str, Path] = {}
@@ -404,16 +405,10 @@ def reusable_cells(cells: Sequence[Cell], runs_root: Path, sources: Sequence[Pat
         if not root.is_dir():
             raise GridError(f"--reuse {src}: no grid there (no {root})")
         for d in sorted(root.iterdir()):
-            rec = read_cell_record(d)
-            if rec and rec.get("config_hash") and run_complete(d):
-                finished.setdefault(rec["config_hash"], d)
-    found = []
-    for c in cells:
-        src = finished.get(config_hash(c.config))
-        if c.same_as is None and src is not None and not (Path(runs_root) / c.dirname).exists() \
-                and (src / "config.json").exists() and not _holds_other_config(src, c.config):
-            found.append((c, src))
-    return found
+            if read_cell_record(d) and (d / "config.json").exists() and run_complete(d):
+                finished.setdefault(config_hash(load_config(d / "config.json")), d)
+    return [(c, finished[h]) for c in cells if c.same_as is None and not (Path(runs_root) / c.dirname).exists()
+            and (h := config_hash(_stored_config(c.config))) in finished]
 
 
 def copy_finished_cell(cell: Cell, src: Path, runs_root: Path) -> None:

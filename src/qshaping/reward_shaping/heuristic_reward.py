@@ -53,7 +53,6 @@ Evaluation must use the true reward: the wrapper passes ``info["true_reward"]``,
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,57 +69,67 @@ from qshaping.run import Hook, RunError, Trainer
 from qshaping.tasks import Task, get_task
 
 SHAPED_SUFFIX = "+rs"
-RS_DIR = "reward_shaping"  # <run>/reward_shaping/{spec.json, set.npz, set.npz.json, program.py}
+RS_DIR = "reward_shaping"  # <run>/reward_shaping/{spec.json, set.npz, set.npz.json, program.py, relabel<i>.npz}
 SPEC_FILE = "spec.json"
 SET_FILE = "set.npz"
+RELABEL_SET = "relabel{}.npz"  # the set of the i-th relabelling (reward_shaping.relabel_at), its step in provenance
 
 
 # ---------------------------------------------------------------------------------------------- the estimate
 class HeuristicQEstimator:
-    """``Q_hat(s, a)`` from a heuristic set: kernel-weighted k-nearest-neighbour average (module docstring).
+    """``Q_hat(s, a)`` from heuristic sets: kernel-weighted k-nearest-neighbour average (module docstring).
 
     Args:
-        hs: the heuristic set (good and bad triples are pooled; actions in native units).
+        hs: the heuristic set, or several sets pooled (good and bad triples are pooled; actions in native units).
         action_low, action_high: the task's native action bounds (actions are mapped to [-1, 1]).
         k: neighbours per query (at most the number of triples).
         support: distance, in bandwidths, at which a lone triple's estimate is halved by the Q = 0 prior.
         max_triples: triples kept (a seeded uniform subsample beyond that; the KD-tree is fast either way).
         seed: seed of that subsample.
+
+    :meth:`fit` rebuilds the estimate in place from other sets (every env that shares the estimator sees it).
     """
 
-    def __init__(self, hs: HeuristicSet, action_low: Sequence[float], action_high: Sequence[float], k: int = 8,
-                 support: float = 3.0, max_triples: int = 50_000, seed: int = 0) -> None:
+    def __init__(self, hs: Union[HeuristicSet, Sequence[HeuristicSet]], action_low: Sequence[float],
+                 action_high: Sequence[float], k: int = 8, support: float = 3.0, max_triples: int = 50_000,
+                 seed: int = 0) -> None:
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         if not (np.isfinite(support) and support > 0):
             raise ValueError(f"support must be finite and > 0, got {support}")
-        states = np.concatenate([hs.good_states, hs.bad_states]).astype(np.float64)
-        actions = np.concatenate([hs.good_actions, hs.bad_actions]).astype(np.float64)
-        q = np.concatenate([hs.good_q, hs.bad_q]).astype(np.float64)
-        if len(q) == 0:
-            raise ValueError("the heuristic set holds no triples")
-        if len(q) > max_triples:
-            keep = np.sort(np.random.default_rng(seed).choice(len(q), max_triples, replace=False))
-            states, actions, q = states[keep], actions[keep], q[keep]
         self.low = np.asarray(action_low, np.float64).reshape(-1)
         self.high = np.asarray(action_high, np.float64).reshape(-1)
+        self.k_asked, self.max_triples, self.seed = int(k), int(max_triples), int(seed)
+        self.prior_weight = float(np.exp(-0.5 * support ** 2))
+        self.fit(hs)
+
+    def fit(self, hs: Union[HeuristicSet, Sequence[HeuristicSet]]) -> None:
+        """(Re)build the estimate from ``hs`` (one set or several, pooled): scales, KD-tree and bandwidth."""
+        sets = [hs] if isinstance(hs, HeuristicSet) else list(hs)
+        states = np.concatenate([x for h in sets for x in (h.good_states, h.bad_states)]).astype(np.float64)
+        actions = np.concatenate([x for h in sets for x in (h.good_actions, h.bad_actions)]).astype(np.float64)
+        q = np.concatenate([x for h in sets for x in (h.good_q, h.bad_q)]).astype(np.float64)
+        if len(q) == 0:
+            raise ValueError("the heuristic set holds no triples")
+        if len(q) > self.max_triples:
+            keep = np.sort(np.random.default_rng(self.seed).choice(len(q), self.max_triples, replace=False))
+            states, actions, q = states[keep], actions[keep], q[keep]
         if self.low.shape != (actions.shape[1],) or not np.all(self.high > self.low):
             raise ValueError(f"action bounds {self.low}, {self.high} do not fit actions of shape {actions.shape}")
         self.state_mean = states.mean(axis=0)
         spread = states.std(axis=0)
         self.state_scale = np.where(spread > 1e-8, spread, 1.0)  # constant components: left in their units
         self.q = q
-        self.k = int(min(k, len(q)))
+        self.k = int(min(self.k_asked, len(q)))
         points = self._embed(states, actions)
         self.tree = cKDTree(points)
         # Bandwidth: median distance from a triple to its k-th nearest *other* triple (self is neighbour 0).
-        probe = points if len(points) <= 5_000 else points[np.random.default_rng(seed + 1).choice(
+        probe = points if len(points) <= 5_000 else points[np.random.default_rng(self.seed + 1).choice(
             len(points), 5_000, replace=False)]
         kk = min(self.k + 1, len(points))
         d, _ = self.tree.query(probe, k=kk)
         d = d.reshape(len(probe), kk)[:, -1]
         self.bandwidth = float(max(np.median(d), 1e-6))
-        self.prior_weight = float(np.exp(-0.5 * support ** 2))
 
     @property
     def n_triples(self) -> int:
@@ -194,20 +203,31 @@ class HeuristicRewardWrapper(gym.Wrapper):
         return obs, float(reward) + bonus, terminated, truncated, info
 
 
-def _make_shaped_env(maker: Any, estimator: HeuristicQEstimator, weight: float, gamma: float) -> gym.Env:
-    return HeuristicRewardWrapper(maker(), estimator, weight, gamma)
+@dataclass(frozen=True)
+class ShapedEnvMaker:
+    """The shaped task's env maker: the base task's env in a :class:`HeuristicRewardWrapper`; every env it makes
+    shares ``estimator`` (so refitting it, as ``reward_shaping.relabel_at`` does, reaches them all)."""
+
+    base_maker: Callable[[], gym.Env]
+    estimator: HeuristicQEstimator
+    weight: float
+    gamma: float
+
+    def __call__(self) -> gym.Env:
+        return HeuristicRewardWrapper(self.base_maker(), self.estimator, self.weight, self.gamma)
 
 
-def reward_shaped_task(task: Task, hs: HeuristicSet, weight: float, gamma: float = 0.99, k: int = 8,
-                       support: float = 3.0) -> Task:
-    """``task`` whose envs pay the heuristic bonus (id ``task.id + "+rs"``; one estimator shared by all envs).
+def reward_shaped_task(task: Task, hs: Union[HeuristicSet, Sequence[HeuristicSet]], weight: float,
+                       gamma: float = 0.99, k: int = 8, support: float = 3.0) -> Task:
+    """``task`` whose envs pay the heuristic bonus (id ``task.id + "+rs"``; one estimator shared by all envs,
+    ``task.maker.estimator``).
 
     Train on it with ``Trainer.create(cfg, run_dir, task=shaped, eval_task=task)`` (or
     :func:`create_reward_shaped_run`); without ``eval_task`` the evaluation returns would be shaped too.
     """
     low, high = task.action_bounds()
     estimator = HeuristicQEstimator(hs, low, high, k=k, support=support)
-    maker = functools.partial(_make_shaped_env, task.maker, estimator, float(weight), float(gamma))
+    maker = ShapedEnvMaker(task.maker, estimator, float(weight), float(gamma))
     return dataclasses.replace(task, id=task.id + SHAPED_SUFFIX, maker=maker,
                                summary=task.summary.rstrip() + f"\n(Reward shaped by a heuristic set: bonus "
                                f"{weight:g} * (1 - {gamma:g}) * Q_hat(s, a) added to every step.)",
@@ -247,11 +267,30 @@ def read_reward_shaping(run_dir: Path) -> tuple[RewardShapingSpec, HeuristicSet]
     return spec, HeuristicSet.load(d / SET_FILE)
 
 
-def shaped_task_from_run(run_dir: Path) -> tuple[Task, Task]:
-    """(shaped task, true task) of a reward-shaped run folder."""
-    spec, hs = read_reward_shaping(run_dir)
+def relabel_set_path(run_dir: Path, i: int) -> Path:
+    """Where the set of the ``i``-th relabelling (1, 2, ...) is stored."""
+    return Path(run_dir) / RS_DIR / RELABEL_SET.format(i)
+
+
+def sets_until(run_dir: Path, step: int) -> list[HeuristicSet]:
+    """The sets the bonus of a reward-shaped run is fit on at per-agent step ``step``: the first set and every
+    relabelling's set made at or before ``step`` (a relabelling runs before the members act at its step)."""
+    sets = [read_reward_shaping(run_dir)[1]]
+    i = 1
+    while relabel_set_path(run_dir, i).exists():
+        hs = HeuristicSet.load(relabel_set_path(run_dir, i))
+        if int(hs.provenance["step"]) <= step:
+            sets.append(hs)
+        i += 1
+    return sets
+
+
+def shaped_task_from_run(run_dir: Path, step: int = 0) -> tuple[Task, Task]:
+    """(shaped task, true task) of a reward-shaped run folder, its bonus fit on :func:`sets_until` ``step``."""
+    spec, _ = read_reward_shaping(run_dir)
     base = get_task(spec.base_task)
-    return reward_shaped_task(base, hs, spec.weight, spec.gamma, spec.k, spec.support), base
+    shaped = reward_shaped_task(base, sets_until(run_dir, step), spec.weight, spec.gamma, spec.k, spec.support)
+    return shaped, base
 
 
 def create_reward_shaped_run(cfg: RunConfig, run_dir: Path, spec: RewardShapingSpec, hs: HeuristicSet,
@@ -278,4 +317,6 @@ def resume_reward_shaped_run(run_dir: Path, hooks_for: Callable[[RunConfig], Seq
     """Continue (or, with ``steps``, extend; with ``device``, move) a run made by :func:`create_reward_shaped_run`
     (shaped training, true-reward evaluation)."""
     shaped, base = shaped_task_from_run(run_dir)
-    return Trainer.resume(run_dir, hooks_for, task=shaped, eval_task=base, steps=steps, device=device)
+    trainer = Trainer.resume(run_dir, hooks_for, task=shaped, eval_task=base, steps=steps, device=device)
+    shaped.maker.estimator.fit(sets_until(run_dir, trainer.t))  # the bonus as it was at the checkpoint
+    return trainer

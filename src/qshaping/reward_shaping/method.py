@@ -3,23 +3,27 @@
 The program comes from the same providers as Q-shaping's (``--heuristic SPEC``), once per run, before
 training. It labels the states the members visit with uniform random actions during their first
 ``td3.learning_starts`` steps (the states a Q-shaping run with the same seeds hands its first phase), and its
-triples become the bonus of :mod:`qshaping.reward_shaping.heuristic_reward` for the whole run. Evaluation uses
-the true reward. The run folder holds the program, its records and the set (``reward_shaping/``), so a
-resumed run rebuilds the same shaped task and never asks the provider again.
+triples become the bonus of :mod:`qshaping.reward_shaping.heuristic_reward` for the whole run. At each step of
+``reward_shaping.relabel_at`` (MetaWorld: Q-shaping's re-shaping steps) the program labels states the members
+have visited, drawn as Q-shaping's phase of that rank draws them, and the bonus is refit on every set so far
+(:class:`Relabel`); rewards already in the replay buffer keep the bonus they were paid. Evaluation uses the
+true reward. The run folder holds the program, its records and the sets (``reward_shaping/``), so a resumed run
+rebuilds the same shaped task and never asks the provider again.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 from pathlib import Path
 from typing import Optional, Sequence
 
-from qshaping.config import RunConfig
+from qshaping.config import RewardShapingConfig, RunConfig
 from qshaping.heuristics.heuristic_set import HeuristicSet
-from qshaping.program import HEURISTIC_DIR, obtain_program, record_isolation, visited_states
+from qshaping.program import HEURISTIC_DIR, label_states, obtain_program, record_isolation, visited_states
 from qshaping.reward_shaping.heuristic_reward import (RS_DIR, RewardShapingSpec, create_reward_shaped_run,
-                                                      resume_reward_shaped_run)
-from qshaping.run import RunError, Trainer
+                                                      relabel_set_path, resume_reward_shaped_run, sets_until)
+from qshaping.run import Event, Hook, RunError, Trainer
 from qshaping.tasks import Task, get_task
 
 STATES_NAME = "shaping0"  # the states are drawn as Q-shaping's first phase draws them
@@ -30,21 +34,45 @@ def random_action_set(cfg: RunConfig, task: Task, code: str, n_states: int) -> H
 
     Members act uniformly at random until ``learning_starts`` and no update runs, so stepping a throwaway
     trainer that far reproduces their buffers; the states are drawn as a first shaping phase draws them."""
-    from qshaping.heuristics.sandbox import SandboxError, run_heuristic
-
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, Path(tmp), task=task)
         while tr.t < cfg.td3.learning_starts:
             tr.step()
         states = visited_states(tr, n_states, STATES_NAME)
-    try:
-        hs = run_heuristic(code, task, states, cfg.seed)
-    except SandboxError as e:
-        raise RunError(f"the heuristic program failed on visited states ({e.reason}): {e.message}") from e
+    hs = label_states(code, task, states, cfg.seed)
     return HeuristicSet(**{k: getattr(hs, k) for k in ("good_states", "good_actions", "good_q", "bad_states",
                                                        "bad_actions", "bad_q")},
                         provenance={**hs.provenance, "n_states": len(states), "states": f"visited by step "
                                     f"{cfg.td3.learning_starts} (uniform random actions), drawn as {STATES_NAME}"})
+
+
+class Relabel(Hook):
+    """``reward_shaping.relabel_at``: at each of its steps the program labels ``n_states`` states the members
+    visited (drawn as Q-shaping's phase ``shaping<i>`` draws them), and the bonus is refit on every set so far."""
+
+    name = "relabel"
+
+    def __init__(self, rs: RewardShapingConfig) -> None:
+        self.rs = rs
+
+    def events(self) -> Sequence[Event]:
+        return [Event(step, f"relabel{i}", lambda tr, i=i: self.relabel(tr, i))
+                for i, step in enumerate(self.rs.relabel_at, start=1)]
+
+    def relabel(self, tr: Trainer, i: int) -> dict:
+        path = relabel_set_path(tr.run_dir, i)
+        if not path.exists():  # else a killed attempt made it: the same states, so the same set
+            code = (tr.run_dir / RS_DIR / "program.py").read_text()
+            states = visited_states(tr, self.rs.n_states, f"shaping{i}")
+            hs = label_states(code, tr.eval_task, states, tr.cfg.seed)  # the true task: the program's TASK
+            hs = dataclasses.replace(hs, provenance={**hs.provenance, "step": tr.t, "n_states": len(states),
+                                                     "states": f"visited by step {tr.t}, drawn as shaping{i}"})
+            hs.save(path)
+        hs = HeuristicSet.load(path)
+        estimator = tr.task.maker.estimator
+        estimator.fit(sets_until(tr.run_dir, tr.t))
+        return {"set": f"{RS_DIR}/{path.name}", "n_good": hs.n_good, "n_bad": hs.n_bad,
+                "n_triples": estimator.n_triples, "bandwidth": estimator.bandwidth}
 
 
 def create_run(cfg: RunConfig, run_dir: Path, hooks: Sequence = (), argv: Optional[Sequence[str]] = None,
@@ -69,4 +97,4 @@ def is_reward_shaped(run_dir: Path) -> bool:
     return (Path(run_dir) / RS_DIR).is_dir() and (Path(run_dir) / "config.json").exists()
 
 
-__all__ = ["create_run", "is_reward_shaped", "random_action_set", "resume_reward_shaped_run"]
+__all__ = ["Relabel", "create_run", "is_reward_shaped", "random_action_set", "resume_reward_shaped_run"]
