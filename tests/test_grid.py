@@ -79,6 +79,13 @@ def test_shipped_presets_expand_with_their_costs_and_checks():
     small = G.expand(G.load_preset("cpu-small"))
     assert len({c.task for c in small}) == 20 and {"td3", "sac", "qshaping"} <= {c.method for c in small}
     assert {c.config.steps for c in small if c.task == "door-close"} == {60_000}
+    # the pre-flight runs every (task, method) pair of cpu-small briefly, with every phase inside its budget
+    pre = G.expand(G.load_preset("preflight"))
+    assert {(c.task, c.method) for c in pre} == {(c.task, c.method) for c in small}
+    for c in (c.config for c in pre):
+        phases = [*(c.shaping.at if c.shaping else ()), *(c.reward_shaping.relabel_at if c.reward_shaping else ()),
+                  *((c.selection.at,) if c.selection else ())]
+        assert c.steps == 800 and all(step < c.steps for step in phases)
     # the MetaWorld recipe has no Eq. 1: "without Eq. 1" is the default there, run once
     abl = G.expand(G.load_preset("ablation"))
     assert {c.same_as.split("/")[2] for c in abl if c.same_as} == {"default"}
