@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from qshaping.reward_shaping.heuristic_reward import SHAPED_SUFFIX
 from qshaping.run import latest_checkpoint
 from qshaping.tasks import get_task
 
@@ -29,7 +30,7 @@ def main() -> None:
     args = p.parse_args()
     for run in args.runs:
         cfg = json.loads((run / "config.json").read_text())
-        suite = get_task(cfg["task"].split("+")[0]).suite
+        suite = get_task(cfg["task"].removesuffix(SHAPED_SUFFIX)).suite  # a reward-shaped run: its true task
         path = latest_checkpoint(run)
         if path is None:
             raise SystemExit(f"{run}: no checkpoint (a copied grid cell keeps none)")

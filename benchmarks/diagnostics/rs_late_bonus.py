@@ -54,7 +54,7 @@ def main() -> None:
         ck = torch.load(path, map_location="cpu", weights_only=False)
         step = int(ck["t"])
         shaped, base = shaped_task_from_run(run, step)
-        est, space = shaped.maker.estimator, base.make().action_space
+        est, (low, high) = shaped.maker.estimator, base.action_bounds()
         scale = shaped.maker.weight * (1.0 - shaped.maker.gamma)
         print(f"{run}: step {step}, {est.n_triples} triples, bandwidth {est.bandwidth:.3f}, "
               f"bonus = {scale:g} * Q_hat")
@@ -63,7 +63,7 @@ def main() -> None:
             d, _ = est.tree.query(est._embed(s, a), k=1)
             taken = scale * est(s, a)
             zero = scale * est(s, np.zeros_like(a))
-            rand = scale * est(s, rng.uniform(space.low, space.high, a.shape))
+            rand = scale * est(s, rng.uniform(low, high, a.shape))
             print(f"  member {m}: last {len(s)} states; nearest triple {np.median(d) / est.bandwidth:.1f} "
                   f"bandwidths (median); bonus/step taken {taken.mean():+.4f}, zero {zero.mean():+.4f}, "
                   f"random {rand.mean():+.4f}; true reward/step {(r - taken).mean():.3f}; "

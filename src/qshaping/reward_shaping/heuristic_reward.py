@@ -65,6 +65,7 @@ from scipy.spatial import cKDTree
 from qshaping.config import RunConfig
 from qshaping.heuristics.heuristic_set import HeuristicSet
 from qshaping.fileio import atomic_write_text
+from qshaping.program import PROGRAM
 from qshaping.run import Hook, RunError, Trainer
 from qshaping.tasks import Task, get_task
 
@@ -254,7 +255,7 @@ def write_reward_shaping(run_dir: Path, spec: RewardShapingSpec, hs: HeuristicSe
     d.mkdir(parents=True, exist_ok=True)
     hs.save(d / SET_FILE)
     if program is not None:
-        atomic_write_text(d / "program.py", program)
+        atomic_write_text(d / PROGRAM, program)
     atomic_write_text(d / SPEC_FILE, json.dumps(dataclasses.asdict(spec), indent=2) + "\n")
 
 

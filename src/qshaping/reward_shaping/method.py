@@ -20,7 +20,7 @@ from typing import Optional, Sequence
 
 from qshaping.config import RewardShapingConfig, RunConfig
 from qshaping.heuristics.heuristic_set import HeuristicSet
-from qshaping.program import HEURISTIC_DIR, label_states, obtain_program, record_isolation, visited_states
+from qshaping.program import HEURISTIC_DIR, PROGRAM, label_states, obtain_program, record_isolation, visited_states
 from qshaping.reward_shaping.heuristic_reward import (RS_DIR, RewardShapingSpec, create_reward_shaped_run,
                                                       relabel_set_path, resume_reward_shaped_run, sets_until)
 from qshaping.run import Event, Hook, RunError, Trainer
@@ -62,16 +62,16 @@ class Relabel(Hook):
     def relabel(self, tr: Trainer, i: int) -> dict:
         path = relabel_set_path(tr.run_dir, i)
         if not path.exists():  # else a killed attempt made it: the same states, so the same set
-            code = (tr.run_dir / RS_DIR / "program.py").read_text()
+            code = (tr.run_dir / RS_DIR / PROGRAM).read_text()
             states = visited_states(tr, self.rs.n_states, f"shaping{i}")
             hs = label_states(code, tr.eval_task, states, tr.cfg.seed)  # the true task: the program's TASK
             hs = dataclasses.replace(hs, provenance={**hs.provenance, "step": tr.t, "n_states": len(states),
                                                      "states": f"visited by step {tr.t}, drawn as shaping{i}"})
             hs.save(path)
-        hs = HeuristicSet.load(path)
+        sets = sets_until(tr.run_dir, tr.t)  # ends with this relabelling's set, read back as a resume reads it
         estimator = tr.task.maker.estimator
-        estimator.fit(sets_until(tr.run_dir, tr.t))
-        return {"set": f"{RS_DIR}/{path.name}", "n_good": hs.n_good, "n_bad": hs.n_bad,
+        estimator.fit(sets)
+        return {"set": f"{RS_DIR}/{path.name}", "n_good": sets[-1].n_good, "n_bad": sets[-1].n_bad,
                 "n_triples": estimator.n_triples, "bandwidth": estimator.bandwidth}
 
 
