@@ -182,6 +182,8 @@ def test_report_renders_from_a_tiny_finished_grid_and_updates_marked_blocks(tmp_
     assert R.update_marked_block(readme, R.readme_block(out))
     text = readme.read_text()
     assert "old table" not in text and "Pendulum-v1" in text and text.startswith("intro") and text.endswith("rest\n")
+    assert "| task (budget, threshold, peak) | td3 | qshaping |" in text  # the steps table, the compared method last
+    assert "is behind" in text and "| claim | paper | ours |" in text
     plain = tmp_path / "plain.md"
     plain.write_text("no markers\n")
     assert not R.update_marked_block(plain, "b") and plain.read_text() == "no markers\n"
@@ -347,3 +349,36 @@ def test_the_report_lists_a_failed_cell_with_its_error_and_groups_the_other_miss
                      "- `Pendulum-v1/td3/default/-`: pending, seeds 0, 200",
                      "- `Pendulum-v1/td3/default/-`: running, seed 300",
                      "- `Pendulum-v1/sac/default/-`: pending, seed 0"]
+
+
+def test_the_readme_block_says_where_the_compared_method_is_behind():
+    from qshaping.experiments.report import behind
+
+    def h(s):
+        return {"first_steps": s, "sustained_steps": s, "first_cost": s, "sustained_cost": s}
+
+    hits = {"qshaping": h(25_000), "qshaping@after": h(5_000), "ddpg": h(15_000), "crossq": h(25_000),
+            "td3": h(None), "sac": h(20_000), "qshaping[no_eq1]": h(1_000), "qshaping{corrupt}": h(1_000)}
+    # sooner is behind-making, a tie is not, "never" is later than any step; variants and @after are not rivals
+    assert behind(hits, "qshaping") == [("ddpg", 15_000, 25_000), ("sac", 20_000, 25_000)]
+    assert behind({"qshaping": h(None), "td3": h(None), "ppo": h(30_000)}, "qshaping") == [("ppo", 30_000, None)]
+    assert behind({"qshaping": h(5_000), "td3": h(None)}, "qshaping") == []
+
+
+def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_reproduced_on_library_rewards():
+    from qshaping.experiments.report import TaskResult, claims_table
+
+    x = np.array([5_000, 10_000])
+
+    def curves(*peaks):
+        return [Curve(0, x, x, np.array([0.0, p]), None) for p in peaks]
+
+    tasks = {"door-close": TaskResult("door-close", 10_000, {"qshaping": curves(300.0), "eureka": curves(100.0)}),
+             "Pendulum-v1": TaskResult("Pendulum-v1", 10_000, {"qshaping": curves(900.0), "eureka": curves(1.0)})}
+    preset = tiny_preset()
+    suites = {"door-close": "metaworld", "Pendulum-v1": "gymnasium"}
+    row = lambda lines: next(l for l in lines if "LLM reward design" in l)  # noqa: E731
+    llm = row(claims_table(preset, tasks, "qshaping", None, None, suites, rd_rewards=["openai"]))
+    assert "+200.0%" in llm and "1 MetaWorld task(s)" in llm and "**not reproduced** (smaller)" in llm  # Pendulum out
+    lib = row(claims_table(preset, tasks, "qshaping", None, None, suites, rd_rewards=["library"]))
+    assert "+200.0%" in lib and "not tested as the paper made it" in lib and "reproduced (at least" not in lib

@@ -331,7 +331,8 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
             vt, kt = imp.get("vs_td3", (None, "none"))
             imp_rows.append((task, vb, vt, kb, kt, imp["best"], imp_sus))
             summary_tasks[task] = {"best_baseline": imp["best"], "vs_best": vb, "vs_best_kind": kb, "vs_td3": vt,
-                                   "vs_td3_kind": kt, "hits": tr.hits, "threshold": tr.threshold}
+                                   "vs_td3_kind": kt, "hits": tr.hits, "threshold": tr.threshold, "peak": tr.peak,
+                                   "budget": tr.budget, "agents": {g: len(c) for g, c in tr.groups.items()}}
     outputs: dict[str, Path] = {}
     md += ["## Improvement over the best baseline and over TD3", ""]
     if imp_rows:
@@ -459,11 +460,15 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
            if prov_rows else ["No cell used a heuristic program."]) + [""]
 
     # claims
-    claims = claims_table(preset, tasks, compare, mean_b, mean_t)
+    rd_rewards = sorted({json.loads(r["config_json"])["reward_design"]["reward"] for r in rows
+                         if r["method"] in REWARD_DESIGN and r["status"] == "done" and r["config_json"]})
+    claims = claims_table(preset, tasks, compare, mean_b, mean_t, {r["task"]: r["suite"] for r in rows}, rd_rewards)
     md += ["## The paper's claims beside ours", ""] + claims + [""]
     md_path = rdir / "report.md"
     md_path.write_text("\n".join(md) + "\n")
-    summary = {"preset": preset.name, "commit": commit, "counts": counts, "tasks": summary_tasks,
+    summary = {"preset": preset.name, "commit": commit, "counts": counts, "compare": compare,
+               "methods": list(preset.methods),
+               "tasks": summary_tasks,
                "mean_vs_best": mean_b, "mean_vs_td3": mean_t, "aggregates": agg_summary,
                "claims": claims}
     (rdir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
@@ -473,8 +478,12 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
 
 
 def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mean_b: Optional[float],
-                 mean_t: Optional[float]) -> list[str]:
-    """Each headline number of the paper, ours beside it, and whether we reproduce it (said plainly)."""
+                 mean_t: Optional[float], suites: Optional[Mapping[str, str]] = None,
+                 rd_rewards: Sequence[str] = ()) -> list[str]:
+    """Each headline number of the paper, ours beside it, and whether we reproduce it (said plainly).
+
+    ``suites``: task -> suite (the LLM reward-design claim is the paper's on MetaWorld tasks, so it is measured on
+    the MetaWorld tasks when there are any); ``rd_rewards``: the reward providers the reward-design cells ran."""
     rows = []
     n = sum(1 for tr in tasks.values() if tr.hits)
     scope = f"{n} task(s) of preset `{preset.name}`"
@@ -491,7 +500,8 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mea
     stand_in = not rd
     rd = rd or ["reward-shaping"]
     vals = []
-    for tr in tasks.values():
+    metaworld = [t for t in tasks if (suites or {}).get(t) == "metaworld"]
+    for tr in (tasks[t] for t in (metaworld or tasks)):
         if compare not in tr.groups:
             continue
         others = [g for g in rd if g in tr.groups]
@@ -502,10 +512,16 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mea
         if best > 0:
             vals.append(100.0 * (mine / best - 1.0))
     ours = float(np.mean(vals)) if vals else None
-    note = (" (Eureka and Text2Reward have not landed; our reward-shaping baseline, the same heuristic as a reward "
+    note = (" (no Eureka or Text2Reward cell is done; our reward-shaping baseline, the same heuristic as a reward "
             "bonus, stands in)" if stand_in else "")
+    untested = not stand_in and list(rd_rewards) == ["library"]
+    if untested:
+        note += (" (the reward-design cells trained on our hand-written `library` reward programs, one per task, "
+                 "not on an LLM's samples)")
     rows.append([PAPER_CLAIMS[2][0], PAPER_CLAIMS[2][1], _pct(ours) + note,
-                 f"{len(vals)} task(s) of `{preset.name}`", verdict(ours, 253.80)])
+                 f"{len(vals)} {'MetaWorld ' if metaworld else ''}task(s) of `{preset.name}`",
+                 "**not tested as the paper made it** (no LLM wrote these rewards)" if untested and ours is not None
+                 else verdict(ours, 253.80)])
     tr = tasks.get("door-close")
     if tr is not None and compare in tr.hits and "td3" in tr.hits:
         q, t = tr.hits[compare]["sustained_steps"], tr.hits["td3"]["sustained_steps"]
@@ -567,18 +583,54 @@ def write_html(md_path: Path) -> Path:
     return path
 
 
+def behind(hits: Mapping[str, Mapping[str, Optional[float]]], compare: str,
+           key: str = "sustained_steps") -> list[tuple[str, Optional[float], Optional[float]]]:
+    """The main groups that reach one task's threshold sooner than ``compare`` on ``key`` ("never" counts as
+    later than any step; a tie is not sooner): ``[(group, its steps, compare's steps)]``, soonest first."""
+    mine = hits.get(compare, {}).get(key)
+    out = [(g, h[key], mine) for g, h in hits.items()
+           if g != compare and "[" not in g and "{" not in g and "@" not in g
+           and h.get(key) is not None and (mine is None or h[key] < mine)]
+    return sorted(out, key=lambda x: x[1])
+
+
 def readme_block(out: Path) -> str:
-    """The marked block for README.md and docs/results.md, from a written report's summary.json."""
+    """The marked block for README.md and docs/results.md, from a written report's summary.json: steps to a
+    sustained 80% of the peak per task and method, where the compared method is behind, and the paper's claims."""
     summary = json.loads((Path(out) / "report" / "summary.json").read_text())
+    compare, tasks = summary.get("compare", "qshaping"), summary["tasks"]
+    present = {g for s in tasks.values() for g in s["hits"]}
+    cols = [m for m in summary.get("methods", []) if m in present and m != compare]
+    cols += sorted(g for g in present if g not in cols and g != compare and not any(c in g for c in "[{@"))
+    cols.append(compare)
+
+    def cell(s: Mapping[str, Any], g: str) -> str:
+        if g not in s["hits"]:
+            return "-"
+        text = f"{_fmt(s['hits'][g]['sustained_steps'])} ({s['agents'][g]})"
+        after = s["hits"].get(g + "@after")
+        return text + (f", {_fmt(after['sustained_steps'])} after shaping" if after else "")
+
     lines = [BEGIN, f"Generated by `qshaping report {out} --update-readme` from the grid of preset "
              f"`{summary['preset']}` (code at commit {summary.get('commit') or '?'}; cells: "
              + ", ".join(f"{k} {v}" for k, v in sorted(summary["counts"].items())) + "). Full report: "
              f"`{Path(out) / 'report' / 'report.md'}`.", "",
-             "| task | best other method | vs best (first, per agent) | vs TD3 (first, per agent) |", "|---|---|---|---|"]
-    for t, s in summary["tasks"].items():
-        lines.append(f"| {t} | {s['best_baseline']} | {_pct(s['vs_best'], s['vs_best_kind'])} | "
-                     f"{_pct(s['vs_td3'], s['vs_td3_kind'])} |")
-    lines += ["", *summary["claims"], END]
+             "Steps to a sustained 80% of the peak (the first evaluation from which the mean curve over agents stays "
+             "above the threshold to the end of the budget), per agent, with the number of agents (seeds) in "
+             "parentheses. The peak is the best mean-curve evaluation of any method on the task; \"never\": not "
+             f"within the budget. \"after shaping\": `{compare}`'s extra evaluation right after its shaping phase, "
+             "which no other method has.", "",
+             "| task (budget, threshold, peak) | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    lost = []
+    for t, s in tasks.items():
+        if "peak" not in s:  # a summary written before these fields existed
+            continue
+        lines.append(f"| {t} ({s['budget']:,}, {s['threshold']:.1f}, {s['peak']:.1f}) | "
+                     + " | ".join(cell(s, g) for g in cols) + " |")
+        lost += [f"{t}: {g} ({_fmt(a)} against {_fmt(b)})" for g, a, b in behind(s["hits"], compare)]
+    lines += ["", (f"**Where `{compare}` is behind** (sustained, per agent): " + "; ".join(lost) + ".") if lost
+              else f"`{compare}` is behind no other method on these tasks (sustained, per agent).", "",
+              *summary["claims"], END]
     return "\n".join(lines)
 
 
