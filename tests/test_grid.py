@@ -365,6 +365,30 @@ def test_the_readme_block_says_where_the_compared_method_is_behind():
     assert behind({"qshaping": h(5_000), "td3": h(None)}, "qshaping") == []
 
 
+def test_the_readme_block_is_written_from_the_summary_with_both_step_axes(tmp_path):
+    from qshaping.experiments.report import BEGIN, END, readme_block
+
+    def h(steps, cost=None):
+        return {"first_steps": steps, "sustained_steps": steps, "first_cost": cost or steps,
+                "sustained_cost": cost or steps}
+
+    # Q-shaping with 2 members keeping 1: 10,000 per agent is 20,000 env steps per reported agent
+    task = {"threshold": -300.0, "peak": -110.0, "budget": 20_000, "agents": {"td3": 3, "sac": 3, "qshaping": 3},
+            "hits": {"qshaping": h(10_000, 20_000), "qshaping@after": h(5_000, 10_000), "sac": h(15_000),
+                     "td3": h(None)}}
+    (tmp_path / "report").mkdir()
+    (tmp_path / "report" / "summary.json").write_text(json.dumps(
+        {"preset": "p", "commit": "abc", "counts": {"done": 3}, "compare": "qshaping",
+         "methods": ["qshaping", "td3", "sac"], "tasks": {"Pendulum-v1": task}, "claims": ["claims here"]}))
+    block = readme_block(tmp_path)
+    assert block.startswith(BEGIN) and block.endswith(END) and "claims here" in block
+    assert "| task (budget, threshold, peak) | td3 | sac | qshaping |" in block  # the compared method last
+    assert ("| Pendulum-v1 (20,000, -300.0, -110.0) | never (3) | 15,000 (3) | 10,000 (3; 20,000 env steps), "
+            "5,000 after shaping |") in block
+    assert "behind no other method on these tasks (sustained, per agent)" in block
+    assert "`qshaping` is behind Pendulum-v1: sac (15,000 against 20,000)." in block
+
+
 def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_reproduced_on_library_rewards():
     from qshaping.experiments.report import TaskResult, claims_table
 

@@ -607,7 +607,9 @@ def readme_block(out: Path) -> str:
     def cell(s: Mapping[str, Any], g: str) -> str:
         if g not in s["hits"]:
             return "-"
-        text = f"{_fmt(s['hits'][g]['sustained_steps'])} ({s['agents'][g]})"
+        h = s["hits"][g]
+        cost = f"; {_fmt(h['sustained_cost'])} env steps" if h["sustained_cost"] != h["sustained_steps"] else ""
+        text = f"{_fmt(h['sustained_steps'])} ({s['agents'][g]}{cost})"
         after = s["hits"].get(g + "@after")
         return text + (f", {_fmt(after['sustained_steps'])} after shaping" if after else "")
 
@@ -617,20 +619,27 @@ def readme_block(out: Path) -> str:
              f"`{Path(out) / 'report' / 'report.md'}`.", "",
              "Steps to a sustained 80% of the peak (the first evaluation from which the mean curve over agents stays "
              "above the threshold to the end of the budget), per agent, with the number of agents (seeds) in "
-             "parentheses. The peak is the best mean-curve evaluation of any method on the task; \"never\": not "
+             "parentheses, and the env steps per reported agent where they differ (every member's and candidate's "
+             "steps charged). The peak is the best mean-curve evaluation of any method on the task; \"never\": not "
              f"within the budget. \"after shaping\": `{compare}`'s extra evaluation right after its shaping phase, "
              "which no other method has.", "",
              "| task (budget, threshold, peak) | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
-    lost = []
+    lost: list[str] = []
+    lost_cost: list[str] = []
     for t, s in tasks.items():
         if "peak" not in s:  # a summary written before these fields existed
             continue
         lines.append(f"| {t} ({s['budget']:,}, {s['threshold']:.1f}, {s['peak']:.1f}) | "
                      + " | ".join(cell(s, g) for g in cols) + " |")
         lost += [f"{t}: {g} ({_fmt(a)} against {_fmt(b)})" for g, a, b in behind(s["hits"], compare)]
+        lost_cost += [f"{t}: {g} ({_fmt(a)} against {_fmt(b)})"
+                      for g, a, b in behind(s["hits"], compare, "sustained_cost")]
     lines += ["", (f"**Where `{compare}` is behind** (sustained, per agent): " + "; ".join(lost) + ".") if lost
-              else f"`{compare}` is behind no other method on these tasks (sustained, per agent).", "",
-              *summary["claims"], END]
+              else f"`{compare}` is behind no other method on these tasks (sustained, per agent)."]
+    if lost_cost != lost:
+        lines += ["", f"Counting env steps per reported agent instead (every member's steps charged), `{compare}` is "
+                  "behind " + ("; ".join(lost_cost) if lost_cost else "no other method") + "."]
+    lines += ["", *summary["claims"], END]
     return "\n".join(lines)
 
 
