@@ -78,7 +78,7 @@ def _collect(rows: Sequence[Mapping[str, Any]]) -> dict[str, TaskResult]:
             tr.groups[r["grp"] + "@after"].extend(run_curves(Path(r["run_dir"]), after_shaping=True))
     for tr in by_task.values():
         tr.groups = {g: c for g, c in tr.groups.items() if c}
-        main = {g: mean_curve(c) for g, c in tr.groups.items() if "[" not in g and "{" not in g and "@" not in g}
+        main = {g: mean_curve(c) for g, c in tr.groups.items() if is_main_group(g)}
         if not main:
             continue
         tr.peak, tr.floor, tr.threshold = comparison_threshold(main)
@@ -86,8 +86,14 @@ def _collect(rows: Sequence[Mapping[str, Any]]) -> dict[str, TaskResult]:
     return by_task
 
 
+def is_main_group(group: str) -> bool:
+    """A method at the preset's setting: not an ablation variant (``[...]``), another provider (``{...}``) or
+    Q-shaping's evaluation right after shaping (``@after``)."""
+    return not any(c in group for c in "[{@")
+
+
 def _main_groups(tr: TaskResult) -> list[str]:
-    return [g for g in tr.groups if "[" not in g and "{" not in g and "@" not in g]
+    return [g for g in tr.groups if is_main_group(g)]
 
 
 def improvements(tr: TaskResult, compare: str, key: str = "first_steps") -> dict[str, Any]:
@@ -467,8 +473,7 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
     md_path = rdir / "report.md"
     md_path.write_text("\n".join(md) + "\n")
     summary = {"preset": preset.name, "commit": commit, "counts": counts, "compare": compare,
-               "methods": list(preset.methods),
-               "tasks": summary_tasks,
+               "methods": list(preset.methods), "tasks": summary_tasks,
                "mean_vs_best": mean_b, "mean_vs_td3": mean_t, "aggregates": agg_summary,
                "claims": claims}
     (rdir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
@@ -588,8 +593,7 @@ def behind(hits: Mapping[str, Mapping[str, Optional[float]]], compare: str,
     """The main groups that reach one task's threshold sooner than ``compare`` on ``key`` ("never" counts as
     later than any step; a tie is not sooner): ``[(group, its steps, compare's steps)]``, soonest first."""
     mine = hits.get(compare, {}).get(key)
-    out = [(g, h[key], mine) for g, h in hits.items()
-           if g != compare and "[" not in g and "{" not in g and "@" not in g
+    out = [(g, h[key], mine) for g, h in hits.items() if g != compare and is_main_group(g)
            and h.get(key) is not None and (mine is None or h[key] < mine)]
     return sorted(out, key=lambda x: x[1])
 
@@ -601,7 +605,7 @@ def readme_block(out: Path) -> str:
     compare, tasks = summary.get("compare", "qshaping"), summary["tasks"]
     present = {g for s in tasks.values() for g in s["hits"]}
     cols = [m for m in summary.get("methods", []) if m in present and m != compare]
-    cols += sorted(g for g in present if g not in cols and g != compare and not any(c in g for c in "[{@"))
+    cols += sorted(g for g in present if g not in cols and g != compare and is_main_group(g))
     cols.append(compare)
 
     def cell(s: Mapping[str, Any], g: str) -> str:
