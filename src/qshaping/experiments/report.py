@@ -628,16 +628,16 @@ def readme_block(out: Path) -> str:
              f"within the budget. \"after shaping\": `{compare}`'s extra evaluation right after its shaping phase, "
              "which no other method has.", "",
              "| task (budget, threshold, peak) | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
-    lost: list[str] = []
-    lost_cost: list[str] = []
-    for t, s in tasks.items():
-        if "peak" not in s:  # a summary written before these fields existed
-            continue
+    shown = {t: s for t, s in tasks.items() if "peak" in s}  # a summary written before these fields: no row
+    for t, s in shown.items():
         lines.append(f"| {t} ({s['budget']:,}, {s['threshold']:.1f}, {s['peak']:.1f}) | "
                      + " | ".join(cell(s, g) for g in cols) + " |")
-        lost += [f"{t}: {g} ({_fmt(a)} against {_fmt(b)})" for g, a, b in behind(s["hits"], compare)]
-        lost_cost += [f"{t}: {g} ({_fmt(a)} against {_fmt(b)})"
-                      for g, a, b in behind(s["hits"], compare, "sustained_cost")]
+
+    def ahead(key: str) -> list[str]:
+        return [f"{t}: {g} ({_fmt(a)} against {_fmt(b)})" for t, s in shown.items()
+                for g, a, b in behind(s["hits"], compare, key)]
+
+    lost, lost_cost = ahead("sustained_steps"), ahead("sustained_cost")
     lines += ["", (f"**Where `{compare}` is behind** (sustained, per agent): " + "; ".join(lost) + ".") if lost
               else f"`{compare}` is behind no other method on these tasks (sustained, per agent)."]
     if lost_cost != lost:
