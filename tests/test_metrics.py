@@ -50,3 +50,20 @@ def test_metaworld_expert_reference_runs_on_the_eval_protocol_and_refuses_other_
     assert r.success_rate == 1.0 and r.return_mean > 1000  # the scripted controller closes the door
     with pytest.raises(TaskError, match="MetaWorld only"):
         expert_reference("Pendulum-v1")
+
+
+def test_mann_whitney_improvement_equals_rliables_probability_of_improvement():
+    from rliable import metrics
+
+    from qshaping.experiments.stats import mann_whitney_improvement, probability_of_improvement
+
+    rng = np.random.default_rng(0)
+    for runs_x, runs_y, tasks in [(5, 5, 4), (3, 7, 2), (10, 4, 1)]:
+        # rounded so that ties occur, within a task and across methods
+        x, y = np.round(rng.normal(size=(runs_x, tasks)), 1), np.round(rng.normal(size=(runs_y, tasks)), 1)
+        assert np.isclose(mann_whitney_improvement(x, y), metrics.probability_of_improvement(x, y), rtol=1e-12, atol=0)
+        assert mann_whitney_improvement(x, x) == 0.5 == metrics.probability_of_improvement(x, x)
+    x, y = np.ones((3, 2)), np.zeros((3, 2))
+    assert mann_whitney_improvement(x, y) == 1.0 and mann_whitney_improvement(y, x) == 0.0
+    p, lo, hi = probability_of_improvement({"a": x, "b": y}, "a", ["a", "b"], reps=50)["b"]
+    assert p == lo == hi == 1.0

@@ -47,17 +47,25 @@ def aggregate(matrices: Mapping[str, np.ndarray], reps: int = 2000, seed: int = 
             for m in matrices}
 
 
+def mann_whitney_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's ``metrics.probability_of_improvement`` without its per-task scipy call: for each task the
+    Mann-Whitney U statistic over all run pairs, P(x > y) + P(x = y) / 2, averaged over tasks. ``x``: (runs_x,
+    tasks), ``y``: (runs_y, tasks). The same numbers (tested against rliable); the bootstrap calls it once per
+    resample and pair of methods, and ``scipy.stats.mannwhitneyu`` per task made it most of the report's time."""
+    d = x[:, None, :] - y[None, :, :]
+    return float(np.mean((d > 0).mean(axis=(0, 1)) + 0.5 * (d == 0).mean(axis=(0, 1))))
+
+
 def probability_of_improvement(matrices: Mapping[str, np.ndarray], method: str, others: Sequence[str],
                                reps: int = 2000, seed: int = 0) -> dict[str, tuple[float, float, float]]:
     """P(``method`` > other) on a random task and random runs, for each of ``others``: (point, low, high)."""
     from rliable import library as rly
-    from rliable import metrics
 
     pairs = {o: (matrices[method], matrices[o]) for o in others if o in matrices and o != method}
     if not pairs:
         return {}
     np.random.seed(seed)
-    points, cis = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps)
+    points, cis = rly.get_interval_estimates(pairs, mann_whitney_improvement, reps=reps)
     return {o: (float(np.ravel(points[o])[0]), float(np.ravel(cis[o])[0]), float(np.ravel(cis[o])[1])) for o in pairs}
 
 
