@@ -12,13 +12,18 @@ trajectory (same code and CPU kind), so its timeline is the original's.
 
 Trains: about as long as the original run took to reach ``--until`` on one core.
 
+With ``--set SECTION.FIELD=VALUE`` (as ``qshaping train --set``; e.g. ``experimental.gate_clock_cap=true``)
+the run is retrained with that change: the same seed, so its evaluations equal the original's until the change
+first acts, a paired comparison; the script says up to which evaluation they are equal.
+
 Usage:
-  python benchmarks/diagnostics/eq2_timeline.py RUN_DIR --until 25000 [--bin 1000] [--out DIR]
+  python benchmarks/diagnostics/eq2_timeline.py RUN_DIR --until 25000 [--bin 1000] [--out DIR] [--set K=V ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 from pathlib import Path
 
@@ -28,6 +33,7 @@ import torch
 from qshaping.algorithm import QShaping
 from qshaping.config import load_config
 from qshaping.methods import create_run
+from qshaping.options import parse_set
 from qshaping.run import Trainer, UpdateControl, read_metrics
 
 
@@ -67,11 +73,16 @@ def main() -> None:
     p.add_argument("--until", type=int, required=True, help="train to this step")
     p.add_argument("--bin", type=int, default=1000, help="steps per row of the timeline")
     p.add_argument("--out", type=Path, default=None, help="folder for the retrained run (default: a temp dir)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="retrain with this config change (repeatable)")
     args = p.parse_args()
     torch.set_num_threads(1)
     cfg = load_config(args.run / "config.json")
     if cfg.method != "qshaping":
         raise SystemExit(f"{args.run}: method {cfg.method!r}, not qshaping")
+    for item in args.set:
+        section, name, value = parse_set(item)
+        cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section), **{name: value})})
     out = args.out or Path(tempfile.mkdtemp(prefix="eq2-timeline-")) / "run"
     tr = create_run(cfg, out)
     rows = record(tr)
@@ -97,16 +108,23 @@ def main() -> None:
     # Rows in file order (a shaping step has two: its evaluation before the phase and the one right after).
     got = read_metrics(out)
     want = [r for r in read_metrics(args.run) if int(r["step"]) <= int(got[-1]["step"])] if got else []
-    same = len(got) == len(want) and all(
-        (g["step"], g["member"], g["return_mean"]) == (w["step"], w["member"], w["return_mean"])
-        for g, w in zip(got, want))
+    equal = 0  # leading rows equal to the original's
+    while equal < min(len(got), len(want)) and all(got[equal][k] == want[equal][k]
+                                                   for k in ("step", "member", "return_mean")):
+        equal += 1
     print("evaluation  member  retrained  original")
     for i, r in enumerate(got):
         orig = float(want[i]["return_mean"]) if i < len(want) else None
         print(f"{int(r['step']):>10}  {r['member']:>6}  {float(r['return_mean']):9.1f}  "
               f"{'-' if orig is None else f'{orig:8.1f}'}")
-    print("the retrained run is the original trajectory (every evaluation equal)" if same else
-          "the retrained run differs from the original (another code version or CPU kind): its timeline is its own")
+    if got and equal == len(got) == len(want):
+        print("the retrained run is the original trajectory (every evaluation equal)")
+    elif args.set:
+        print(f"equal to the original up to step {got[equal - 1]['step'] if equal else 'none'}; "
+              f"different from step {got[equal]['step'] if equal < len(got) else '-'} ({', '.join(args.set)} "
+              f"acted before it)")
+    else:
+        print("the retrained run differs from the original (another code version or CPU kind): its timeline is its own")
 
 
 if __name__ == "__main__":

@@ -311,6 +311,11 @@ class ExperimentalConfig:
 
     actor_warmup: int = opt(0, "critic warm-up: the first N TD updates move the critics (and all targets) only; a "
                                "control for Q-shaping's critic-only start (docs/results.md)")
+    gate_clock_cap: bool = opt(False, "gated anneal (shaping.anneal_gate > 0): cap each member's anneal clock at "
+                                      "shaping.anneal_steps, so a member that falls below the gate after its "
+                                      "anneal has ended gets Eq. 2 back at once (from weight 0, growing as the "
+                                      "clock runs back) instead of after as many steps below the gate as its "
+                                      "clock ran past anneal_steps")
 
     def __post_init__(self) -> None:
         _require(self.actor_warmup >= 0, f"experimental.actor_warmup must be >= 0, got {self.actor_warmup}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Sequence
 
 from qshaping.config import ExperimentalConfig
-from qshaping.run import Hook, Trainer, UpdateControl
+from qshaping.run import Hook, RunError, Trainer, UpdateControl
 
 
 class CriticWarmup(Hook):
@@ -26,6 +26,33 @@ class CriticWarmup(Hook):
         return UpdateControl(train_actor=tr.agent.n_updates >= self.n)  # n_updates counts the updates before this one
 
 
+class GateClockCap(Hook):
+    """The gated anneal's clocks never run past ``shaping.anneal_steps`` (Q-shaping's own clock does, so a late
+    drop below the gate brings Eq. 2 back only after the clock has run back that far: docs/results.md).
+    Runs after the Q-shaping hook's ``after_step`` (experimental hooks come last); its state is the
+    Q-shaping hook's clocks, saved with them."""
+
+    name = "gate_clock_cap"
+
+    def _qshaping(self, tr: Trainer) -> Hook:
+        return next(h for h in tr.hooks if h.name == "qshaping")
+
+    def prepare(self, tr: Trainer) -> None:
+        gate = getattr(tr.cfg.shaping, "anneal_gate", 0.0)
+        if not any(h.name == "qshaping" for h in tr.hooks) or gate <= 0:
+            raise RunError("experimental.gate_clock_cap needs --method qshaping with a gated anneal "
+                           f"(shaping.anneal_gate > 0); this run: method {tr.cfg.method!r}, anneal_gate {gate}")
+
+    def after_step(self, tr: Trainer, finished: Sequence[tuple[int, float, int]]) -> None:
+        qs = self._qshaping(tr)
+        cap = float(qs.cfg.anneal_steps)
+        clocks = qs.state.gate_clock
+        for m, c in clocks.items():
+            if c > cap:
+                clocks[m] = cap
+
+
 def hooks_for(cfg: ExperimentalConfig) -> Sequence[Hook]:
     """The hooks of the variants that ``cfg`` switches on (none by default)."""
-    return [CriticWarmup(cfg.actor_warmup)] if cfg.actor_warmup > 0 else []
+    hooks: list[Hook] = [CriticWarmup(cfg.actor_warmup)] if cfg.actor_warmup > 0 else []
+    return hooks + ([GateClockCap()] if cfg.gate_clock_cap else [])

@@ -110,7 +110,8 @@ def add_run_options(p: argparse.ArgumentParser, exclude: tuple[str, ...] = ()) -
                    help="set any config field, e.g. --set experimental.actor_warmup=1500 (repeatable)")
 
 
-def _parse_set(item: str) -> tuple[str, str, Any]:
+def parse_set(item: str) -> tuple[str, str, Any]:
+    """``SECTION.FIELD=VALUE`` (``--set``) as (section, field, value): VALUE as JSON, else a plain string."""
     key, sep, raw = item.partition("=")
     section, _, name = key.partition(".")
     if not sep or section not in SECTIONS or not name:
@@ -137,7 +138,7 @@ def config_from_args(args: argparse.Namespace, **override: Any) -> RunConfig:
             if v is not None:
                 given[section][f.name] = tuple(v) if isinstance(v, list) else v
     for item in getattr(args, "set", []) or []:
-        section, name, value = _parse_set(item)
+        section, name, value = parse_set(item)
         given[section][name] = value
     run = {k: getattr(args, k) for k in RUN_FIELDS if getattr(args, k, None) is not None}
     return default_config(run.pop("task", RunConfig.task), run.pop("method", "td3"), **run,
