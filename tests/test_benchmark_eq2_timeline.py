@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 
 import numpy as np
@@ -51,3 +52,16 @@ def test_the_retrained_run_is_the_original_and_its_timeline_is_printed(tmp_path,
     held, on, _, _ = rows["201-300"].split("/")
     assert float(held) == 0.5 and float(on) == 0.5  # 50 held updates after the phase at 200, then Eq. 2
 
+
+
+def test_set_retrains_with_the_change_and_says_where_the_pair_parts(tmp_path, monkeypatch, capsys):
+    orig = create_run(tiny_config(method="qshaping", shaping=GATED, steps=400), tmp_path / "orig")
+    orig.prepare()
+    orig.train()
+    monkeypatch.setattr(sys, "argv", ["eq2_timeline.py", str(tmp_path / "orig"), "--until", "400",
+                                      "--out", str(tmp_path / "re"), "--set", "td3.exploration_noise=0.5"])
+    load_benchmark("diagnostics/eq2_timeline").main()
+    out = capsys.readouterr().out
+    # the noise acts from learning_starts (100): the evaluation at 200 is the first that can differ
+    assert "equal to the original up to step none; different from step 200" in out
+    assert json.loads((tmp_path / "re" / "config.json").read_text())["td3"]["exploration_noise"] == 0.5

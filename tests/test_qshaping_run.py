@@ -12,12 +12,12 @@ from conftest import Crash, crash_training, tiny_config
 from qshaping import algorithm, cli, program
 from qshaping.agents.td3 import PopulationTD3
 from qshaping.algorithm import PRE_SHAPING_ACTORS, QShaping
-from qshaping.config import SelectionConfig, ShapingConfig, TD3Config
+from qshaping.config import ExperimentalConfig, SelectionConfig, ShapingConfig, TD3Config
 from qshaping.heuristics.library import library_path
-from qshaping.methods import event_log, hooks_for
+from qshaping.methods import create_run, event_log, hooks_for
 from qshaping.program import HEURISTIC_DIR, store_program
 from qshaping.recipes import RECIPES
-from qshaping.run import Trainer, read_metrics
+from qshaping.run import RunError, Trainer, read_metrics
 from qshaping.shaping import phases
 
 
@@ -193,9 +193,6 @@ def test_metaworld_runs_share_the_tasks_td3_backbone_under_the_users_options(met
 def test_critic_warmup_holds_every_actor_for_its_first_updates_and_dpg_starts_with_a_fresh_adam(tmp_path):
     """experimental.actor_warmup: the first N TD updates leave the actors (and their Adam) untouched while the
     critics and all targets learn; then the actor moves every policy_delay updates, its Adam at step 1."""
-    from qshaping.config import ExperimentalConfig
-    from conftest import tiny_config
-
     cfg = tiny_config(steps=140, experimental=ExperimentalConfig(actor_warmup=10))
     tr = Trainer.create(cfg, tmp_path / "w", hooks_for(cfg))
     while tr.t < cfg.td3.learning_starts:
@@ -463,3 +460,36 @@ def test_the_run_loop_names_no_phase_of_q_shaping():
 
     text = Path(qshaping.run.__file__).read_text().replace("qshaping", "")
     assert not re.findall(r"shap|anneal|trust|\bhold\b|\bheld\b|gate", text, flags=re.I)
+
+
+def test_gate_clock_cap_stops_the_clocks_at_anneal_steps_and_brings_eq2_back_on_the_first_step_below(tmp_path):
+    """experimental.gate_clock_cap: without it the gated clock runs on past anneal_steps while the member is
+    above the gate; with it the clock stops there, so a step below the gate turns Eq. 2 on again."""
+    # the phase at 180: Pendulum's episode that ends at 200 falls in the hold (the gate's reference)
+    sc = ShapingConfig(heuristic="library", at=(180,), actor_hold=50, anneal_steps=150, anneal_gate=0.8,
+                       n_states=64, q_steps=20, policy_steps=20, batch_size=16, trust_episodes=0)
+    clocks = {}
+    for cap in (False, True):
+        cfg = tiny_config(method="qshaping", shaping=sc, steps=600,
+                          experimental=ExperimentalConfig(gate_clock_cap=cap))
+        tr = create_run(cfg, tmp_path / f"cap{cap}")
+        tr.prepare()
+        tr.train()
+        hook = next(h for h in tr.hooks if isinstance(h, QShaping))
+        clocks[cap] = dict(hook.state.gate_clock)
+        if cap:  # a step below the gate: the capped clock runs back under anneal_steps, and Eq. 2 is on
+            m = str(tr.member_ids[0])
+            hook.state.gate_recent[m] = [-1e9] * 3
+            hook.after_step(tr, [])
+            assert hook.state.gate_clock[m] == sc.anneal_steps - 1
+            assert hook.update_control(tr).actor_extra is not None
+    assert max(clocks[False].values()) > sc.anneal_steps  # the default's clock runs on (the cap has work to do)
+    assert max(clocks[True].values()) == sc.anneal_steps
+
+
+def test_gate_clock_cap_is_refused_where_there_is_no_gated_anneal(tmp_path):
+    cfg = tiny_config(steps=200, experimental=ExperimentalConfig(gate_clock_cap=True))  # td3: nothing to cap
+    tr = create_run(cfg, tmp_path / "td3")
+    with pytest.raises(RunError, match="gate_clock_cap needs --method qshaping with a gated anneal"):
+        tr.prepare()
+    assert tr.t == 0
