@@ -37,29 +37,22 @@ from qshaping.options import parse_set
 from qshaping.run import Trainer, UpdateControl, read_metrics
 
 
-def eq2_weights(hook: QShaping, tr: Trainer) -> np.ndarray:
-    """(P,) the weight of Eq. 2 in each member's next actor loss, 0 where it is off or the actor is held
-    (the formula of ``AnnealedShaping.actor_extra`` on the state ``QShaping.update_control`` reads)."""
-    P = len(tr.member_ids)
-    if hook._annealed_eq2(tr) is None:
-        return np.zeros(P)
-    clock = hook.anneal_clock(tr)
-    done = np.full(P, float(tr.t - hook.state.start)) if clock is None else clock.astype(np.float64)
-    w = np.clip(1.0 - done / max(hook.cfg.anneal_steps, 1), 0.0, 1.0) * hook.trusted(tr)
-    held = hook.actor_held(tr) & hook.trusted(tr)
-    return np.where(held, 0.0, w)
-
-
 def record(tr: Trainer) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
-    """Wrap the run's QShaping hook: every update appends (step, held (P,), weight (P,), clock (P,))."""
+    """Wrap the run's QShaping hook: every update appends (step, held (P,), Eq. 2 weight (P,), clock (P,)).
+
+    The weight is ``AnnealedShaping.member_weights`` on the state ``QShaping.update_control`` reads, 0 where
+    Eq. 2 is off or the actor is held (a held actor takes no step)."""
     hook = next(h for h in tr.hooks if isinstance(h, QShaping))
     rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
     original = hook.update_control
 
     def update_control(t: Trainer) -> UpdateControl:
         P = len(t.member_ids)
-        clock = hook.anneal_clock(t)
-        rows.append((t.t, hook.actor_held(t) & hook.trusted(t), eq2_weights(hook, t),
+        clock, trusted = hook.anneal_clock(t), hook.trusted(t)
+        held = hook.actor_held(t) & trusted
+        annealed = hook._annealed_eq2(t) if hook.cfg.policy_shaping else None
+        w = np.zeros(P) if annealed is None else annealed.member_weights(t.t, clock, trusted).astype(np.float64)
+        rows.append((t.t, held, np.where(held, 0.0, w),
                      np.full(P, np.nan) if clock is None else clock.astype(np.float64)))
         return original(t)
 

@@ -7,7 +7,7 @@ log, notebook/, with the commit that ran it).
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 from qshaping.config import ExperimentalConfig
 from qshaping.run import Hook, RunError, Trainer, UpdateControl
@@ -34,12 +34,12 @@ class GateClockCap(Hook):
 
     name = "gate_clock_cap"
 
-    def _qshaping(self, tr: Trainer) -> Hook:
-        return next(h for h in tr.hooks if h.name == "qshaping")
+    def _qshaping(self, tr: Trainer) -> Optional[Hook]:
+        return next((h for h in tr.hooks if h.name == "qshaping"), None)
 
     def prepare(self, tr: Trainer) -> None:
         gate = getattr(tr.cfg.shaping, "anneal_gate", 0.0)
-        if not any(h.name == "qshaping" for h in tr.hooks) or gate <= 0:
+        if self._qshaping(tr) is None or gate <= 0:
             raise RunError("experimental.gate_clock_cap needs --method qshaping with a gated anneal "
                            f"(shaping.anneal_gate > 0); this run: method {tr.cfg.method!r}, anneal_gate {gate}")
 

@@ -153,14 +153,18 @@ class AnnealedShaping:
             if w <= 0:
                 return None
         else:
-            done = np.full(len(members), t - self.start, np.float32) if clock is None else np.asarray(clock, np.float32)
-            w = np.clip(1.0 - done / max(self.cfg.anneal_steps, 1), 0, 1)
-            if members is not None:
-                w = np.where(members, w, np.float32(0.0))
+            w = self.member_weights(t, clock, members)
             if not bool((w > 0).any()):
                 return None
             w = torch.from_numpy(w).to(self.losses.device)
         return lambda: w * self.losses.policy_loss(generators, q_balance=self.cfg.anneal_q_balance)
+
+    def member_weights(self, t: int, clock: Optional[np.ndarray], members: Optional[np.ndarray]) -> np.ndarray:
+        """(P,) float32: each member's weight ``1 - clock / anneal_steps`` in [0, 1] (``clock`` None: ``t - start``
+        for all, and then ``members`` gives P), 0 where ``members`` is False."""
+        done = np.full(len(members), t - self.start, np.float32) if clock is None else np.asarray(clock, np.float32)
+        w = np.clip(1.0 - done / max(self.cfg.anneal_steps, 1), 0, 1)
+        return w if members is None else np.where(members, w, np.float32(0.0))
 
 
 def rank_members(returns: np.ndarray, success: Optional[np.ndarray]) -> list[int]:
