@@ -189,6 +189,24 @@ def test_report_renders_from_a_tiny_finished_grid_and_updates_marked_blocks(tmp_
     assert not R.update_marked_block(plain, "b") and plain.read_text() == "no markers\n"
 
 
+def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
+    """Table 1's rows average the checks over tasks and sum tokens; the table ends with a blank line (a line of
+    text right after it would be read as one more row)."""
+    from qshaping.experiments.report import _llm_table
+    from qshaping.heuristics.contract import CHECK_NAMES
+
+    def row(provider, task, score, tokens):
+        return {"provider": provider, "task": task, "checks": {n: score for n in CHECK_NAMES}, "average": score,
+                "all_passed": score, "usage": {"total_tokens": tokens}}
+
+    q = {"samples": 3, "skipped": ["openai: no API key"],
+         "rows": [row("library", "a", 100.0, 0), row("local", "a", 0.0, 500), row("local", "b", 50.0, 700)]}
+    lines = _llm_table(q)
+    assert lines[2].startswith("| `library` | 1 | 3 | 100% |")
+    assert lines[3].startswith("| `local` | 2 | 3 | 25% |") and lines[3].endswith("| 25.0% | 25% | 1,200 |")
+    assert lines[4] == "" and lines[5] == "- not run: openai: no API key"
+
+
 def test_ray_backend_runs_two_cells_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "grid"
