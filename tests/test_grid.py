@@ -191,7 +191,7 @@ def test_report_renders_from_a_tiny_finished_grid_and_updates_marked_blocks(tmp_
 
 def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
     """Table 1's rows average the checks over tasks and sum tokens; the table ends with a blank line (a line of
-    text right after it would be read as one more row)."""
+    text right after it would be read as one more row); the legend names only the providers in the table."""
     from qshaping.experiments.report import _llm_table
     from qshaping.heuristics.contract import CHECK_NAMES
 
@@ -205,6 +205,8 @@ def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
     assert lines[2].startswith("| `library` | 1 | 3 | 100% |")
     assert lines[3].startswith("| `local` | 2 | 3 | 25% |") and lines[3].endswith("| 25.0% | 25% | 1,200 |")
     assert lines[4] == "" and lines[5] == "- not run: openai: no API key"
+    assert lines[6] == "- `library`: our hand-written programs" and lines[7].startswith("- `local`: SmolLM2")
+    assert lines[8] == "" and not any("corrupt" in l for l in lines[6:8])  # only the providers in the table
 
 
 def test_ray_backend_runs_two_cells_on_a_local_instance(tmp_path):
