@@ -207,6 +207,8 @@ def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
     assert lines[4] == "" and lines[5] == "- not run: openai: no API key"
     assert lines[6] == "- `library`: our hand-written programs" and lines[7].startswith("- `local`: SmolLM2")
     assert lines[8] == "" and not any("corrupt" in l for l in lines[6:8])  # only the providers in the table
+    q["rows"].append({**row("openai:gpt-x", "a", 100.0, 9), "model": "gpt-x"})  # the recorded model is named
+    assert _llm_table(q)[9] == "- `openai:gpt-x`: model `gpt-x`"
 
 
 def test_ray_backend_runs_two_cells_on_a_local_instance(tmp_path):
