@@ -411,6 +411,36 @@ def test_the_readme_block_is_written_from_the_summary_with_both_step_axes(tmp_pa
     assert "`qshaping` is behind Pendulum-v1: sac (15,000 against 20,000)." in block
 
 
+def test_a_presets_own_block_adds_final_returns_and_leaves_the_readme_block_alone(tmp_path):
+    from qshaping.experiments.report import BEGIN, END, markers, readme_block, update_marked_block
+
+    def h(steps):
+        return {"first_steps": steps, "sustained_steps": steps, "first_cost": steps, "sustained_cost": steps}
+
+    tasks = {"Hopper-v5": {"threshold": 2000.0, "peak": 2500.0, "budget": 50_000, "agents": {"td3": 1, "qshaping": 1},
+                           "hits": {"td3": h(None), "qshaping": h(None)}, "final": {"td3": 419.6, "qshaping": 328.8}},
+             # a task that the compared method has not run yet: a row, but no "behind" verdict against it
+             "Ant-v5": {"threshold": 900.0, "peak": 1000.0, "budget": 50_000, "agents": {"td3": 1},
+                        "hits": {"td3": h(40_000)}, "final": {"td3": 950.0}}}
+    (tmp_path / "report").mkdir()
+    (tmp_path / "report" / "summary.json").write_text(json.dumps(
+        {"preset": "cpu-small", "commit": "abc", "counts": {"done": 3, "pending": 5}, "compare": "qshaping",
+         "methods": ["td3", "qshaping"], "tasks": tasks, "claims": ["claims"]}))
+    begin, end = markers("cpu-small")
+    block = readme_block(tmp_path, "cpu-small")
+    assert block.startswith(begin) and block.endswith(end) and "--update-docs" in block
+    assert "| Hopper-v5 | 419.6 | 328.8 |" in block and "| Ant-v5 | 950.0 | - |" in block
+    assert "| Ant-v5 (50,000, 900.0, 1000.0) | 40,000 (1) | - |" in block
+    assert "behind no other method" in block  # Ant-v5's TD3 is no rival while qshaping has no cell there
+    assert "Final return" not in readme_block(tmp_path)  # the README's block keeps one steps table
+    doc = tmp_path / "results.md"
+    doc.write_text(f"{BEGIN}\nreadme\n{END}\nprose\n{begin}\nstale\n{end}\nend\n")
+    assert update_marked_block(doc, block, "cpu-small")
+    text = doc.read_text()
+    assert "readme" in text and "stale" not in text and "| Hopper-v5 | 419.6 | 328.8 |" in text
+    assert text.endswith(end + "\nend\n") and not update_marked_block(tmp_path / "report" / "summary.json", "x", "p")
+
+
 def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_reproduced_on_library_rewards():
     from qshaping.experiments.report import TaskResult, claims_table
 

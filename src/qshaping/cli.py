@@ -265,18 +265,20 @@ def cmd_grid_status(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """Write a grid's report (Markdown, PNG, HTML); with --update-readme, the marked blocks too."""
-    from qshaping.experiments.report import build_report, readme_block, update_marked_block
+    """Write a grid's report (Markdown, PNG, HTML); with --update-readme / --update-docs, the marked blocks too."""
+    from qshaping.experiments.report import build_report, markers, readme_block, update_marked_block
 
     out = Path(args.results_dir)
     paths = build_report(out, llm_samples=args.llm_samples, llm_table=not args.no_llm_table)
     for k, v in paths.items():
         print(f"{k}: {v}")
-    if args.update_readme:
-        block = readme_block(out)
-        root = Path(args.repo)
-        for f in (root / "README.md", root / "docs" / "results.md"):
-            print(f"{f}: {'updated' if update_marked_block(f, block) else 'no marked block, left as it is'}")
+    root = Path(args.repo)
+    targets = [(None, f) for f in (root / "README.md", root / "docs" / "results.md") if args.update_readme]
+    if args.update_docs:
+        targets.append((json.loads(paths["summary"].read_text())["preset"], root / "docs" / "results.md"))
+    for name, f in targets:
+        updated = update_marked_block(f, readme_block(out, name), name)
+        print(f"{f}: {'updated' if updated else 'no ' + ' '.join(markers(name)) + ' block, left as it is'}")
     return 0
 
 
@@ -309,6 +311,9 @@ def add_grid_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]"
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="a grid's folder (grid run --out)")
     p.add_argument("--update-readme", action="store_true",
                    help="rewrite the marked block of README.md and docs/results.md (under --repo)")
+    p.add_argument("--update-docs", action="store_true",
+                   help="rewrite the block named after the grid's preset in docs/results.md (its steps table, "
+                        "final returns and claims; README's results table is left as it is)")
     p.add_argument("--repo", default=".", help="the checkout whose README.md and docs/results.md to update")
     p.add_argument("--llm-samples", type=int, default=3, help="Table 1: samples per provider and task")
     p.add_argument("--no-llm-table", action="store_true", help="leave Table 1 out (it runs the sandbox)")

@@ -7,7 +7,8 @@ evaluate`` for each available provider), Table 2 (the ablation variants), rliabl
 scores, the cost of every cell, the provenance of every heuristic, and the paper's headline claims beside ours.
 
 Every number comes from the run folders through the results store; nothing is typed in. ``--update-readme``
-rewrites the block between :data:`BEGIN` and :data:`END` in README.md and docs/results.md.
+rewrites the block between :data:`BEGIN` and :data:`END` in README.md and docs/results.md; ``--update-docs`` the
+block named after the grid's preset in docs/results.md (:func:`markers`), with the final returns added.
 """
 
 from __future__ import annotations
@@ -30,6 +31,12 @@ from qshaping.experiments.metrics import (Curve, clip_improvement, comparison_th
 
 BEGIN = "<!-- qshaping-report:begin -->"
 END = "<!-- qshaping-report:end -->"
+
+
+def markers(name: Optional[str] = None) -> tuple[str, str]:
+    """The begin and end markers of the README's results block (``name`` None) or of a preset's own block."""
+    return (BEGIN, END) if name is None else (f"<!-- qshaping-report:{name}:begin -->",
+                                              f"<!-- qshaping-report:{name}:end -->")
 PAPER_CLAIMS = (  # (claim, the paper's number, where in the paper)
     ("improvement over the best baseline (mean over tasks, first hit, per agent)", "+16.87%", "abstract, section 5"),
     ("improvement over TD3 (mean over tasks, first hit, per agent)", "+55.39%", "section 5"),
@@ -333,13 +340,16 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
     for task, tr in tasks.items():
         if not tr.hits:
             continue
+        final = {g: float(np.mean([c.returns[-1] for c in cs])) for g, cs in tr.groups.items()}
+        summary_tasks[task] = {"hits": tr.hits, "threshold": tr.threshold, "peak": tr.peak, "budget": tr.budget,
+                               "agents": {g: len(c) for g, c in tr.groups.items()}, "final": final}
         png = plot_task(tr, rdir / "curves" / f"{re.sub(r'[^A-Za-z0-9_.-]', '_', task)}.png")
         md += [f"### {task} (budget {tr.budget:,}, threshold {tr.threshold:.1f}, peak {tr.peak:.1f})", "",
                f"![{task}](curves/{png.name})", ""]
         md += _table(["group", "agents", "first / agent", "sustained / agent", "first / cost", "sustained / cost",
                       "final return (mean)"],
                      [[g, len(tr.groups[g]), _fmt(h["first_steps"]), _fmt(h["sustained_steps"]), _fmt(h["first_cost"]),
-                       _fmt(h["sustained_cost"]), f"{float(np.mean([c.returns[-1] for c in tr.groups[g]])):.1f}"]
+                       _fmt(h["sustained_cost"]), f"{final[g]:.1f}"]
                       for g, h in tr.hits.items()])
         md.append("")
         imp = improvements(tr, compare)
@@ -348,9 +358,8 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
             vb, kb = imp.get("vs_best", (None, "none"))
             vt, kt = imp.get("vs_td3", (None, "none"))
             imp_rows.append((task, vb, vt, kb, kt, imp["best"], imp_sus))
-            summary_tasks[task] = {"best_baseline": imp["best"], "vs_best": vb, "vs_best_kind": kb, "vs_td3": vt,
-                                   "vs_td3_kind": kt, "hits": tr.hits, "threshold": tr.threshold, "peak": tr.peak,
-                                   "budget": tr.budget, "agents": {g: len(c) for g, c in tr.groups.items()}}
+            summary_tasks[task].update(best_baseline=imp["best"], vs_best=vb, vs_best_kind=kb, vs_td3=vt,
+                                       vs_td3_kind=kt)
     outputs: dict[str, Path] = {}
     md += ["## Improvement over the best baseline and over TD3", ""]
     if imp_rows:
@@ -610,10 +619,13 @@ def behind(hits: Mapping[str, Mapping[str, Optional[float]]], compare: str,
     return sorted(out, key=lambda x: x[1])
 
 
-def readme_block(out: Path) -> str:
-    """The marked block for README.md and docs/results.md, from a written report's summary.json: steps to a
-    sustained 80% of the peak per task and method, where the compared method is behind, and the paper's claims."""
+def readme_block(out: Path, name: Optional[str] = None) -> str:
+    """A marked block from a written report's summary.json: steps to a sustained 80% of the peak per task and
+    method, where the compared method is behind, and the paper's claims. ``name`` None: the README's block (for
+    README.md and docs/results.md); a preset's name: that preset's block in docs/results.md, which also has the
+    mean final return of each task and method."""
     summary = json.loads((Path(out) / "report" / "summary.json").read_text())
+    begin, end = markers(name)
     compare, tasks = summary.get("compare", "qshaping"), summary["tasks"]
     present = {g for s in tasks.values() for g in s["hits"]}
     cols = [m for m in summary.get("methods", []) if m in present and m != compare]
@@ -629,7 +641,8 @@ def readme_block(out: Path) -> str:
         after = s["hits"].get(g + "@after")
         return text + (f", {_fmt(after['sustained_steps'])} after shaping" if after else "")
 
-    lines = [BEGIN, f"Generated by `qshaping report {out} --update-readme` from the grid of preset "
+    flag = "--update-readme" if name is None else "--update-docs"
+    lines = [begin, f"Generated by `qshaping report {out} {flag}` from the grid of preset "
              f"`{summary['preset']}` (code at commit {summary.get('commit') or '?'}; cells: "
              + ", ".join(f"{k} {v}" for k, v in sorted(summary["counts"].items())) + "). Full report: "
              f"`{Path(out) / 'report' / 'report.md'}`.", "",
@@ -645,8 +658,14 @@ def readme_block(out: Path) -> str:
         lines.append(f"| {t} ({s['budget']:,}, {s['threshold']:.1f}, {s['peak']:.1f}) | "
                      + " | ".join(cell(s, g) for g in cols) + " |")
 
-    def ahead(key: str) -> list[str]:
-        return [f"{t}: {g} ({_fmt(a)} against {_fmt(b)})" for t, s in shown.items()
+    if name is not None:
+        lines += ["", "Final return: the mean over agents of the last evaluation (at the budget).", "",
+                  "| task | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+        lines += [f"| {t} | " + " | ".join(f"{s['final'][g]:.1f}" if g in s.get("final", {}) else "-" for g in cols)
+                  + " |" for t, s in shown.items()]
+
+    def ahead(key: str) -> list[str]:  # tasks without the compared method have no rivals
+        return [f"{t}: {g} ({_fmt(a)} against {_fmt(b)})" for t, s in shown.items() if compare in s["hits"]
                 for g, a, b in behind(s["hits"], compare, key)]
 
     lost, lost_cost = ahead("sustained_steps"), ahead("sustained_cost")
@@ -655,15 +674,16 @@ def readme_block(out: Path) -> str:
     if lost_cost != lost:
         lines += ["", f"Counting env steps per reported agent instead (every member's steps charged), `{compare}` is "
                   "behind " + ("; ".join(lost_cost) if lost_cost else "no other method") + "."]
-    lines += ["", *summary["claims"], END]
+    lines += ["", *summary["claims"], end]
     return "\n".join(lines)
 
 
-def update_marked_block(path: Path, block: str) -> bool:
-    """Replace the text between the markers in ``path`` with ``block`` (which carries the markers); False if the
-    file has no markers (nothing is changed then)."""
+def update_marked_block(path: Path, block: str, name: Optional[str] = None) -> bool:
+    """Replace the text between the markers (:func:`markers` of ``name``) in ``path`` with ``block`` (which
+    carries the markers); False if the file has no such markers (nothing is changed then)."""
     text = Path(path).read_text()
-    pattern = re.compile(re.escape(BEGIN) + r".*?" + re.escape(END), re.S)
+    begin, end = markers(name)
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
     if not pattern.search(text):
         return False
     Path(path).write_text(pattern.sub(lambda _: block, text, count=1))
