@@ -37,6 +37,8 @@ def markers(name: Optional[str] = None) -> tuple[str, str]:
     """The begin and end markers of the README's results block (``name`` None) or of a preset's own block."""
     return (BEGIN, END) if name is None else (f"<!-- qshaping-report:{name}:begin -->",
                                               f"<!-- qshaping-report:{name}:end -->")
+
+
 PAPER_CLAIMS = (  # (claim, the paper's number, where in the paper)
     ("improvement over the best baseline (mean over tasks, first hit, per agent)", "+16.87%", "abstract, section 5"),
     ("improvement over TD3 (mean over tasks, first hit, per agent)", "+55.39%", "section 5"),
