@@ -211,6 +211,28 @@ def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
     assert _llm_table(q)[9] == "- `openai:gpt-x`: model `gpt-x`"
 
 
+def test_table_1_answers_from_a_cache_that_evaluated_every_provider_asked_for(tmp_path):
+    """A cached Table 1 serves any subset of its providers (nothing reruns), with only their rows and notes; a
+    provider it lacks makes it run again."""
+    from qshaping.experiments.report import llm_quality
+
+    def row(p):
+        return {"provider": p, "model": "", "task": "Pendulum-v1", "samples": 1, "checks": {}, "average": 42.0,
+                "all_passed": 0.0, "usage": {}}
+
+    cache = {"tasks": ["Pendulum-v1"], "samples": 1, "providers": ["library", "local", "openai"],
+             "rows": [row("library"), row("local")], "skipped": ["openai: no API key"]}
+    (tmp_path / "llm_quality.json").write_text(json.dumps(cache))
+    q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["library"])
+    assert q["providers"] == ["library"] and q["rows"] == [row("library")] and q["skipped"] == []
+    q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["library", "openai"])
+    assert [r["provider"] for r in q["rows"]] == ["library"] and q["skipped"] == ["openai: no API key"]
+    assert json.loads((tmp_path / "llm_quality.json").read_text()) == cache  # served, not rewritten
+    # a provider the cache lacks: evaluated now (the corrupt variant passes the contract by design)
+    q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["corrupt:flip:library"])
+    assert [r["provider"] for r in q["rows"]] == ["corrupt:flip:library"] and q["rows"][0]["average"] == 100.0
+
+
 def test_ray_backend_runs_two_cells_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "grid"

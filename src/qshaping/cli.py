@@ -269,7 +269,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     from qshaping.experiments.report import build_report, markers, readme_block, update_marked_block
 
     out = Path(args.results_dir)
-    paths = build_report(out, llm_samples=args.llm_samples, llm_table=not args.no_llm_table)
+    paths = build_report(out, llm_samples=args.llm_samples, llm_table=not args.no_llm_table,
+                         llm_providers=args.llm_provider)
     for k, v in paths.items():
         print(f"{k}: {v}")
     root = Path(args.repo)
@@ -316,6 +317,9 @@ def add_grid_commands(sub: "argparse._SubParsersAction[argparse.ArgumentParser]"
                         "final returns and claims; README's results table is left as it is)")
     p.add_argument("--repo", default=".", help="the checkout whose README.md and docs/results.md to update")
     p.add_argument("--llm-samples", type=int, default=3, help="Table 1: samples per provider and task")
+    p.add_argument("--llm-provider", action="append", default=None, metavar="SPEC",
+                   help="Table 1: a provider to evaluate (repeatable; default: the library, its corrupt variants, "
+                        "and local when its extras are installed)")
     p.add_argument("--no-llm-table", action="store_true", help="leave Table 1 out (it runs the sandbox)")
     p.set_defaults(fn=cmd_report)
 

@@ -198,33 +198,36 @@ def plot_profiles(taus: np.ndarray, prof: Mapping[str, np.ndarray], cis: Mapping
 
 # --------------------------------------------------------------------------------------------- Table 1
 def llm_quality(tasks: Sequence[str], out: Path, samples: int = 3, refresh: bool = False,
-                providers: Sequence[str] = LLM_PROVIDERS) -> dict[str, Any]:
-    """Table 1: ``heuristics evaluate``'s machinery for each available provider on each task (cached in
-    ``out/llm_quality.json``). Providers: the library, its corrupt variants, and the local model if installed."""
+                providers: Optional[Sequence[str]] = None) -> dict[str, Any]:
+    """Table 1: ``heuristics evaluate``'s machinery for each provider on each task (cached in
+    ``out/llm_quality.json``). ``providers`` None: the library, its corrupt variants, and the local model if its
+    extras are installed; otherwise exactly those given."""
+    from qshaping.heuristics.providers.local import local_extras_available
+
     path = out / "llm_quality.json"
-    if path.exists() and not refresh:
+    skipped = []
+    if providers is None:
+        providers = list(LLM_PROVIDERS) + (["local"] if local_extras_available() else [])
+        if "local" not in providers:
+            skipped.append("local: its optional packages are not installed (docs/heuristics.md)")
+    if path.exists() and not refresh:  # a cache that evaluated every provider asked for answers for them
         cached = json.loads(path.read_text())
         if cached.get("tasks") == list(tasks) and cached.get("samples") == samples \
-                and cached.get("providers") == list(providers):
-            return cached
+                and set(providers) <= set(cached.get("providers", ())):
+            return {**cached, "providers": list(providers),
+                    "rows": [r for r in cached["rows"] if r["provider"] in providers],
+                    "skipped": skipped + [x for x in cached["skipped"] if x.split(": ")[0] in providers]}
     from qshaping.heuristics.pipeline import evaluate_provider
     from qshaping.heuristics.providers import ProviderError, parse_provider_spec
-    from qshaping.heuristics.providers.local import local_extras_available
     from qshaping.heuristics.sandbox import isolation_info
     from qshaping.tasks import get_task
 
     result: dict[str, Any] = {"tasks": list(tasks), "samples": samples, "providers": list(providers), "rows": [],
-                              "skipped": []}
+                              "skipped": skipped}
     info = isolation_info()
-    if not info["available"]:
+    if not info["available"]:  # not cached: the next report tries again
         result["skipped"].append(f"every provider: the sandbox is unavailable ({info['problem']})")
-        path.write_text(json.dumps(result, indent=2) + "\n")
         return result
-    providers = list(providers)
-    if "local" not in providers and local_extras_available():
-        providers.append("local")
-    elif "local" not in providers:
-        result["skipped"].append("local: its optional packages are not installed (docs/heuristics.md)")
     for spec in providers:
         try:
             with parse_provider_spec(spec) as provider:
@@ -302,10 +305,11 @@ def missing_cell_lines(missing: Sequence[Mapping[str, Any]]) -> list[str]:
 
 
 def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refresh_llm: bool = False,
-                 llm_providers: Sequence[str] = LLM_PROVIDERS, reps: int = 2000) -> dict[str, Path]:
+                 llm_providers: Optional[Sequence[str]] = None, reps: int = 2000) -> dict[str, Path]:
     """Write ``<out>/report/``: report.md, report.html, the PNGs and summary.json; returns their paths.
 
-    ``reps``: bootstrap resamples of the rliable intervals."""
+    ``llm_providers``: Table 1's providers (None: :func:`llm_quality`'s default). ``reps``: bootstrap resamples of
+    the rliable intervals."""
     from qshaping.experiments import stats
     from qshaping.experiments.grid import read_grid_file
     from qshaping.experiments.store import open_store
