@@ -174,6 +174,7 @@ def test_report_renders_from_a_tiny_finished_grid_and_updates_marked_blocks(tmp_
                     "Table 1", "Table 2", "Cost of every cell", "Heuristic provenance", "claims beside ours"):
         assert section in md
     assert "+16.87%" in md and "| `library` | 1 | 1 | 100%" in md
+    assert "intervals are points" in md  # one seed: the rliable CIs are flagged as degenerate
     assert (out / "report" / "curves" / "Pendulum-v1.png").stat().st_size > 1000
     page = paths["html"].read_text()
     assert "data:image/png;base64," in page and "<table>" in page

@@ -416,7 +416,9 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
                    f"references (0: uniform random actions, 1: the reference level; `references.toml`, saved in "
                    f"grid.json), on the {len(shared)} task(s) every method has; 95% stratified bootstrap CIs. "
                    "Runs dropped to equalise counts per task: "
-                   + ", ".join(f"{m} {d}" for m, d in dropped.items()) + ".", "",
+                   + ", ".join(f"{m} {d}" for m, d in dropped.items()) + "."
+                   + (" With one run per task left, a bootstrap over runs has nothing to resample: those "
+                      "intervals are points, not certainty." if any(len(x) == 1 for x in mats.values()) else ""), "",
                    "![aggregates](aggregates.png)", "", "![profiles](profiles.png)", ""]
             md += _table(["method", *stats.AGGREGATES],
                          [[m, *(f"{p:.3f} [{lo:.3f}, {hi:.3f}]" for p, lo, hi in v.values())] for m, v in agg.items()])
