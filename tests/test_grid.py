@@ -464,6 +464,28 @@ def test_a_presets_own_block_adds_final_returns_and_leaves_the_readme_block_alon
     assert text.endswith(end + "\nend\n") and not update_marked_block(tmp_path / "report" / "summary.json", "x", "p")
 
 
+def test_the_improvement_claims_are_not_called_reproduced_when_qshaping_never_reaches_a_task_that_td3_does():
+    """The paper's mean improvement leaves out the tasks where Q-shaping never reached the threshold; the claims
+    table says how many it averaged, and a task where TD3 (or the best baseline) got there and Q-shaping did not
+    makes the verdict "not reproduced", however large the mean."""
+    from qshaping.experiments.report import TaskResult, claims_table
+
+    def h(steps):
+        return {"first_steps": steps, "sustained_steps": steps, "first_cost": steps, "sustained_cost": steps}
+
+    won = TaskResult("Pendulum-v1", 20_000, {"qshaping": [], "td3": []}, hits={"qshaping": h(5_000),
+                                                                             "td3": h(15_000)})
+    lost = TaskResult("Hopper-v5", 50_000, {"qshaping": [], "td3": []}, hits={"qshaping": h(None), "td3": h(40_000)})
+    tie = TaskResult("Walker2d-v5", 50_000, {"qshaping": [], "td3": []}, hits={"qshaping": h(None), "td3": h(None)})
+    claims = lambda tasks: [l for l in claims_table(tiny_preset(), tasks, "qshaping", 200.0, 200.0)  # noqa: E731
+                            if "improvement over" in l and "mean over tasks" in l]
+    for line in claims({"Pendulum-v1": won, "Walker2d-v5": tie}):  # a task nobody reached does not count against
+        assert "the 1 of 2 task(s)" in line and "reproduced (at least as large)" in line
+    for line in claims({"Pendulum-v1": won, "Hopper-v5": lost}):
+        assert "+200.0%" in line and "the 1 of 2 task(s)" in line and "**not reproduced**" in line
+        assert "never reached the threshold on 1 task(s)" in line and "(Hopper-v5)" in line
+
+
 def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_reproduced_on_library_rewards():
     from qshaping.experiments.report import TaskResult, claims_table
 

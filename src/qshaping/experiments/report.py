@@ -22,7 +22,7 @@ import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -519,16 +519,30 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mea
     ``suites``: task -> suite (the LLM reward-design claim is the paper's on MetaWorld tasks, so it is measured on
     the MetaWorld tasks when there are any); ``rd_rewards``: the reward providers the reward-design cells ran."""
     rows = []
-    n = sum(1 for tr in tasks.values() if tr.hits)
-    scope = f"{n} task(s) of preset `{preset.name}`"
 
-    def verdict(ours: Optional[float], paper: float) -> str:
+    def verdict(ours: Optional[float], paper: float, lost: Sequence[str] = (), rival: str = "") -> str:
         if ours is None:
             return "not measured"
+        if lost:  # the mean leaves out the tasks where compare never got there; a rival that did counts against it
+            return (f"**not reproduced**: `{compare}` never reached the threshold on {len(lost)} task(s) that "
+                    f"{rival} reached ({', '.join(lost)})")
         return "reproduced (at least as large)" if ours >= paper else "**not reproduced** (smaller)"
 
-    rows.append([PAPER_CLAIMS[0][0], PAPER_CLAIMS[0][1], _pct(mean_b), scope, verdict(mean_b, 16.87)])
-    rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mean_t), scope, verdict(mean_t, 55.39)])
+    # the paper's mean improvement is over tasks where compare reached the threshold (first hit, per agent)
+    imps = {t: imp for t, tr in tasks.items() if (imp := improvements(tr, compare))}
+    reached = [t for t in imps if tasks[t].hits[compare]["first_steps"] is not None]
+    scope = (f"the {len(reached)} of {len(imps)} task(s) of preset `{preset.name}` with `{compare}` done where it "
+             "reached the threshold")
+
+    def lost_to(rival: Callable[[str], Optional[str]]) -> list[str]:
+        return [t for t in imps if t not in reached and (g := rival(t)) is not None
+                and tasks[t].hits[g]["first_steps"] is not None]
+
+    lost_b = lost_to(lambda t: imps[t]["best"])
+    lost_t = lost_to(lambda t: "td3" if "td3" in tasks[t].hits else None)
+    rows.append([PAPER_CLAIMS[0][0], PAPER_CLAIMS[0][1], _pct(mean_b), scope,
+                 verdict(mean_b, 16.87, lost_b, "a baseline")])
+    rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mean_t), scope, verdict(mean_t, 55.39, lost_t, "TD3")])
     # peak improvement over LLM reward design
     rd = [m for m in REWARD_DESIGN if any(m in tr.groups for tr in tasks.values())]
     stand_in = not rd
