@@ -480,9 +480,9 @@ def test_the_improvement_claims_are_not_called_reproduced_when_qshaping_never_re
     claims = lambda tasks: [l for l in claims_table(tiny_preset(), tasks, "qshaping", 200.0, 200.0)  # noqa: E731
                             if "improvement over" in l and "mean over tasks" in l]
     for line in claims({"Pendulum-v1": won, "Walker2d-v5": tie}):  # a task nobody reached does not count against
-        assert "the 1 of 2 task(s)" in line and "reproduced (at least as large)" in line
+        assert "1 of the 2 task(s)" in line and "reproduced (at least as large)" in line
     for line in claims({"Pendulum-v1": won, "Hopper-v5": lost}):
-        assert "+200.0%" in line and "the 1 of 2 task(s)" in line and "**not reproduced**" in line
+        assert "+200.0%" in line and "1 of the 2 task(s)" in line and "**not reproduced**" in line
         assert "never reached the threshold on 1 task(s)" in line and "(Hopper-v5)" in line
 
 

@@ -531,8 +531,8 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mea
     # the paper's mean improvement is over tasks where compare reached the threshold (first hit, per agent)
     imps = {t: imp for t, tr in tasks.items() if (imp := improvements(tr, compare))}
     reached = [t for t in imps if tasks[t].hits[compare]["first_steps"] is not None]
-    scope = (f"the {len(reached)} of {len(imps)} task(s) of preset `{preset.name}` with `{compare}` done where it "
-             "reached the threshold")
+    scope = (f"{len(reached)} of the {len(imps)} task(s) of preset `{preset.name}` with `{compare}` done (those "
+             "where it reached the threshold)")
 
     def lost_to(rival: Callable[[str], Optional[str]]) -> list[str]:
         return [t for t in imps if t not in reached and (g := rival(t)) is not None
