@@ -187,7 +187,9 @@ def test_report_renders_from_a_tiny_finished_grid_and_updates_marked_blocks(tmp_
     assert "is behind" in text and "| claim | paper | ours |" in text
     plain = tmp_path / "plain.md"
     plain.write_text("no markers\n")
-    assert not R.update_marked_block(plain, "b") and plain.read_text() == "no markers\n"
+    assert not R.update_marked_block(plain, R.readme_block(out)) and plain.read_text() == "no markers\n"
+    with pytest.raises(ValueError, match="markers"):
+        R.update_marked_block(readme, "a block without its markers")
 
 
 def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
@@ -450,7 +452,7 @@ def test_a_presets_own_block_adds_final_returns_and_leaves_the_readme_block_alon
         {"preset": "cpu-small", "commit": "abc", "counts": {"done": 3, "pending": 5}, "compare": "qshaping",
          "methods": ["td3", "qshaping"], "tasks": tasks, "claims": ["claims"]}))
     begin, end = markers("cpu-small")
-    block = readme_block(tmp_path, "cpu-small")
+    block = readme_block(tmp_path, own=True)
     assert block.startswith(begin) and block.endswith(end) and "--update-docs" in block
     assert "| Hopper-v5 | 419.6 | 328.8 |" in block and "| Ant-v5 | 950.0 | - |" in block
     assert "| Ant-v5 (50,000, 900.0, 1000.0) | 40,000 (1) | - |" in block
@@ -458,17 +460,17 @@ def test_a_presets_own_block_adds_final_returns_and_leaves_the_readme_block_alon
     assert "Final return" not in readme_block(tmp_path)  # the README's block keeps one steps table
     doc = tmp_path / "results.md"
     doc.write_text(f"{BEGIN}\nreadme\n{END}\nprose\n{begin}\nstale\n{end}\nend\n")
-    assert update_marked_block(doc, block, "cpu-small")
+    assert update_marked_block(doc, block)
     text = doc.read_text()
     assert "readme" in text and "stale" not in text and "| Hopper-v5 | 419.6 | 328.8 |" in text
-    assert text.endswith(end + "\nend\n") and not update_marked_block(tmp_path / "report" / "summary.json", "x", "p")
+    assert text.endswith(end + "\nend\n") and not update_marked_block(tmp_path / "report" / "summary.json", block)
 
 
 def test_the_improvement_claims_are_not_called_reproduced_when_qshaping_never_reaches_a_task_that_td3_does():
     """The paper's mean improvement leaves out the tasks where Q-shaping never reached the threshold; the claims
     table says how many it averaged, and a task where TD3 (or the best baseline) got there and Q-shaping did not
     makes the verdict "not reproduced", however large the mean."""
-    from qshaping.experiments.report import TaskResult, claims_table
+    from qshaping.experiments.report import TaskResult, claims_table, mean_improvement
 
     def h(steps):
         return {"first_steps": steps, "sustained_steps": steps, "first_cost": steps, "sustained_cost": steps}
@@ -477,7 +479,8 @@ def test_the_improvement_claims_are_not_called_reproduced_when_qshaping_never_re
                                                                              "td3": h(15_000)})
     lost = TaskResult("Hopper-v5", 50_000, {"qshaping": [], "td3": []}, hits={"qshaping": h(None), "td3": h(40_000)})
     tie = TaskResult("Walker2d-v5", 50_000, {"qshaping": [], "td3": []}, hits={"qshaping": h(None), "td3": h(None)})
-    claims = lambda tasks: [l for l in claims_table(tiny_preset(), tasks, "qshaping", 200.0, 200.0)  # noqa: E731
+    claims = lambda tasks: [l for l in claims_table(tiny_preset(), tasks, "qshaping",  # noqa: E731
+                                                    mean_improvement(tasks, "qshaping"))
                             if "improvement over" in l and "mean over tasks" in l]
     for line in claims({"Pendulum-v1": won, "Walker2d-v5": tie}):  # a task nobody reached does not count against
         assert "1 of the 2 task(s)" in line and "reproduced (at least as large)" in line
@@ -487,7 +490,7 @@ def test_the_improvement_claims_are_not_called_reproduced_when_qshaping_never_re
 
 
 def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_reproduced_on_library_rewards():
-    from qshaping.experiments.report import TaskResult, claims_table
+    from qshaping.experiments.report import TaskResult, claims_table, mean_improvement
 
     x = np.array([5_000, 10_000])
 
@@ -499,7 +502,8 @@ def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_rep
     preset = tiny_preset()
     suites = {"door-close": "metaworld", "Pendulum-v1": "gymnasium"}
     row = lambda lines: next(l for l in lines if "LLM reward design" in l)  # noqa: E731
-    llm = row(claims_table(preset, tasks, "qshaping", None, None, suites, rd_rewards=["openai"]))
+    mi = mean_improvement(tasks, "qshaping")
+    llm = row(claims_table(preset, tasks, "qshaping", mi, suites, rd_rewards=["openai"]))
     assert "+200.0%" in llm and "1 MetaWorld task(s)" in llm and "**not reproduced** (smaller)" in llm  # Pendulum out
-    lib = row(claims_table(preset, tasks, "qshaping", None, None, suites, rd_rewards=["library"]))
+    lib = row(claims_table(preset, tasks, "qshaping", mi, suites, rd_rewards=["library"]))
     assert "+200.0%" in lib and "not tested as the paper made it" in lib and "reproduced (at least" not in lib

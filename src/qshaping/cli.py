@@ -266,7 +266,7 @@ def cmd_grid_status(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     """Write a grid's report (Markdown, PNG, HTML); with --update-readme / --update-docs, the marked blocks too."""
-    from qshaping.experiments.report import build_report, markers, readme_block, update_marked_block
+    from qshaping.experiments.report import build_report, readme_block, update_marked_block
 
     out = Path(args.results_dir)
     paths = build_report(out, llm_samples=args.llm_samples, llm_table=not args.no_llm_table,
@@ -274,12 +274,12 @@ def cmd_report(args: argparse.Namespace) -> int:
     for k, v in paths.items():
         print(f"{k}: {v}")
     root = Path(args.repo)
-    targets = [(None, f) for f in (root / "README.md", root / "docs" / "results.md") if args.update_readme]
-    if args.update_docs:
-        targets.append((json.loads(paths["summary"].read_text())["preset"], root / "docs" / "results.md"))
-    for name, f in targets:
-        updated = update_marked_block(f, readme_block(out, name), name)
-        print(f"{f}: {'updated' if updated else 'no ' + ' '.join(markers(name)) + ' block, left as it is'}")
+    targets = [(False, f) for f in (root / "README.md", root / "docs" / "results.md") if args.update_readme]
+    targets += [(True, root / "docs" / "results.md")] if args.update_docs else []
+    for own, f in targets:
+        block = readme_block(out, own)
+        updated = update_marked_block(f, block)
+        print(f"{f}: {'updated' if updated else 'no ' + block.splitlines()[0] + ' block, left as it is'}")
     return 0
 
 

@@ -123,6 +123,38 @@ def improvements(tr: TaskResult, compare: str, key: str = "first_steps") -> dict
     return out
 
 
+
+@dataclass(frozen=True)
+class MeanImprovement:
+    """``compare``'s mean improvement across tasks in the paper's form (first hit, per agent, lower bounds counted
+    as their bound). The means leave out the tasks where ``compare`` never reached the threshold; the tasks among
+    those where a rival (the best baseline, or TD3) did reach it are listed, since they count against a claim."""
+
+    vs_best: Optional[float]
+    vs_td3: Optional[float]
+    tasks: tuple[str, ...]  # tasks with ``compare`` and at least one baseline done
+    averaged: tuple[str, ...]  # those of them where ``compare`` reached the threshold
+    lost_to_best: tuple[str, ...]
+    lost_to_td3: tuple[str, ...]
+
+
+def mean_improvement(tasks: Mapping[str, TaskResult], compare: str) -> MeanImprovement:
+    """The means, the tasks they average and the tasks lost to a rival, from :func:`improvements` per task."""
+    imps = {t: imp for t, tr in tasks.items() if "vs_best" in (imp := improvements(tr, compare))}
+    averaged = tuple(t for t in imps if tasks[t].hits[compare]["first_steps"] is not None)
+
+    def mean(key: str) -> Optional[float]:
+        vals = [imps[t][key][0] for t in averaged if key in imps[t]]
+        return float(np.mean(vals)) if vals else None
+
+    def lost_to(rival: Callable[[str], Optional[str]]) -> tuple[str, ...]:
+        return tuple(t for t in imps if t not in averaged and (g := rival(t)) is not None
+                     and tasks[t].hits[g]["first_steps"] is not None)
+
+    return MeanImprovement(mean("vs_best"), mean("vs_td3"), tuple(imps), averaged,
+                           lost_to(lambda t: imps[t]["best"]),
+                           lost_to(lambda t: "td3" if "td3" in tasks[t].hits else None))
+
 # ------------------------------------------------------------------------------------------------ plots
 def _plt():
     import matplotlib
@@ -383,15 +415,13 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
             rowsd.append([t, best, _pct(vb, kb), _pct(vt, kt), _pct(*sb), _pct(*st)])
         md += _table(["task", "best baseline", "vs best (first/agent)", "vs TD3 (first/agent)",
                       "vs best (sustained/cost)", "vs TD3 (sustained/cost)"], rowsd)
-        exact_b = [vb for _, vb, _, kb, *_ in imp_rows if kb != "none"]
-        exact_t = [vt for _, _, vt, _, kt, *_ in imp_rows if kt != "none"]
-        mean_b = float(np.mean(exact_b)) if exact_b else None
-        mean_t = float(np.mean(exact_t)) if exact_t else None
-        md += ["", f"Mean over the {len(exact_b)} tasks where `{compare}` reached the threshold: {_pct(mean_b)} over "
-               f"the best baseline, {_pct(mean_t)} over TD3 (lower bounds included as their bound; "
-               f"{len(imp_rows) - len(exact_b)} task(s) where it never did are left out and listed above).", ""]
+    mi = mean_improvement(tasks, compare)
+    if mi.tasks:
+        md += ["", f"Mean over the {len(mi.averaged)} tasks where `{compare}` reached the threshold: "
+               f"{_pct(mi.vs_best)} over the best baseline, {_pct(mi.vs_td3)} over TD3 (lower bounds included as "
+               f"their bound; {len(mi.tasks) - len(mi.averaged)} task(s) where it never did are left out and listed "
+               "above).", ""]
     else:
-        mean_b = mean_t = None
         md += ["No task has both the compared method and a baseline done.", ""]
 
     # rliable
@@ -497,13 +527,13 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
     # claims
     rd_rewards = sorted({json.loads(r["config_json"])["reward_design"]["reward"] for r in rows
                          if r["method"] in REWARD_DESIGN and r["status"] == "done" and r["config_json"]})
-    claims = claims_table(preset, tasks, compare, mean_b, mean_t, {r["task"]: r["suite"] for r in rows}, rd_rewards)
+    claims = claims_table(preset, tasks, compare, mi, {r["task"]: r["suite"] for r in rows}, rd_rewards)
     md += ["## The paper's claims beside ours", ""] + claims + [""]
     md_path = rdir / "report.md"
     md_path.write_text("\n".join(md) + "\n")
     summary = {"preset": preset.name, "commit": commit, "counts": counts, "compare": compare,
                "methods": list(preset.methods), "tasks": summary_tasks,
-               "mean_vs_best": mean_b, "mean_vs_td3": mean_t, "aggregates": agg_summary,
+               "mean_vs_best": mi.vs_best, "mean_vs_td3": mi.vs_td3, "aggregates": agg_summary,
                "claims": claims}
     (rdir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     outputs.update(markdown=md_path, html=write_html(md_path), summary=rdir / "summary.json")
@@ -511,13 +541,13 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
     return outputs
 
 
-def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mean_b: Optional[float],
-                 mean_t: Optional[float], suites: Optional[Mapping[str, str]] = None,
-                 rd_rewards: Sequence[str] = ()) -> list[str]:
+def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mi: MeanImprovement,
+                 suites: Optional[Mapping[str, str]] = None, rd_rewards: Sequence[str] = ()) -> list[str]:
     """Each headline number of the paper, ours beside it, and whether we reproduce it (said plainly).
 
-    ``suites``: task -> suite (the LLM reward-design claim is the paper's on MetaWorld tasks, so it is measured on
-    the MetaWorld tasks when there are any); ``rd_rewards``: the reward providers the reward-design cells ran."""
+    ``mi``: :func:`mean_improvement` of ``tasks``; ``suites``: task -> suite (the LLM reward-design claim is the
+    paper's on MetaWorld tasks, so it is measured on the MetaWorld tasks when there are any); ``rd_rewards``: the
+    reward providers the reward-design cells ran."""
     rows = []
 
     def verdict(ours: Optional[float], paper: float, lost: Sequence[str] = (), rival: str = "") -> str:
@@ -528,21 +558,12 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mea
                     f"{rival} reached ({', '.join(lost)})")
         return "reproduced (at least as large)" if ours >= paper else "**not reproduced** (smaller)"
 
-    # the paper's mean improvement is over tasks where compare reached the threshold (first hit, per agent)
-    imps = {t: imp for t, tr in tasks.items() if (imp := improvements(tr, compare))}
-    reached = [t for t in imps if tasks[t].hits[compare]["first_steps"] is not None]
-    scope = (f"{len(reached)} of the {len(imps)} task(s) of preset `{preset.name}` with `{compare}` done (those "
-             "where it reached the threshold)")
-
-    def lost_to(rival: Callable[[str], Optional[str]]) -> list[str]:
-        return [t for t in imps if t not in reached and (g := rival(t)) is not None
-                and tasks[t].hits[g]["first_steps"] is not None]
-
-    lost_b = lost_to(lambda t: imps[t]["best"])
-    lost_t = lost_to(lambda t: "td3" if "td3" in tasks[t].hits else None)
-    rows.append([PAPER_CLAIMS[0][0], PAPER_CLAIMS[0][1], _pct(mean_b), scope,
-                 verdict(mean_b, 16.87, lost_b, "a baseline")])
-    rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mean_t), scope, verdict(mean_t, 55.39, lost_t, "TD3")])
+    scope = (f"{len(mi.averaged)} of the {len(mi.tasks)} task(s) of preset `{preset.name}` with `{compare}` done "
+             "(those where it reached the threshold)")
+    rows.append([PAPER_CLAIMS[0][0], PAPER_CLAIMS[0][1], _pct(mi.vs_best), scope,
+                 verdict(mi.vs_best, 16.87, mi.lost_to_best, "a baseline")])
+    rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mi.vs_td3), scope,
+                 verdict(mi.vs_td3, 55.39, mi.lost_to_td3, "TD3")])
     # peak improvement over LLM reward design
     rd = [m for m in REWARD_DESIGN if any(m in tr.groups for tr in tasks.values())]
     stand_in = not rd
@@ -641,13 +662,13 @@ def behind(hits: Mapping[str, Mapping[str, Optional[float]]], compare: str,
     return sorted(out, key=lambda x: x[1])
 
 
-def readme_block(out: Path, name: Optional[str] = None) -> str:
+def readme_block(out: Path, own: bool = False) -> str:
     """A marked block from a written report's summary.json: steps to a sustained 80% of the peak per task and
-    method, where the compared method is behind, and the paper's claims. ``name`` None: the README's block (for
-    README.md and docs/results.md); a preset's name: that preset's block in docs/results.md, which also has the
-    mean final return of each task and method."""
+    method, where the compared method is behind, and the paper's claims. ``own`` False: the README's block (for
+    README.md and docs/results.md); True: the block named after the grid's preset in docs/results.md, which also
+    has the mean final return of each task and method."""
     summary = json.loads((Path(out) / "report" / "summary.json").read_text())
-    begin, end = markers(name)
+    begin, end = markers(summary["preset"] if own else None)
     compare, tasks = summary.get("compare", "qshaping"), summary["tasks"]
     present = {g for s in tasks.values() for g in s["hits"]}
     cols = [m for m in summary.get("methods", []) if m in present and m != compare]
@@ -663,7 +684,7 @@ def readme_block(out: Path, name: Optional[str] = None) -> str:
         after = s["hits"].get(g + "@after")
         return text + (f", {_fmt(after['sustained_steps'])} after shaping" if after else "")
 
-    flag = "--update-readme" if name is None else "--update-docs"
+    flag = "--update-docs" if own else "--update-readme"
     lines = [begin, f"Generated by `qshaping report {out} {flag}` from the grid of preset "
              f"`{summary['preset']}` (code at commit {summary.get('commit') or '?'}; cells: "
              + ", ".join(f"{k} {v}" for k, v in sorted(summary["counts"].items())) + "). Full report: "
@@ -680,7 +701,7 @@ def readme_block(out: Path, name: Optional[str] = None) -> str:
         lines.append(f"| {t} ({s['budget']:,}, {s['threshold']:.1f}, {s['peak']:.1f}) | "
                      + " | ".join(cell(s, g) for g in cols) + " |")
 
-    if name is not None:
+    if own:
         lines += ["", "Final return: the mean over agents of the last evaluation (at the budget).", "",
                   "| task | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
         lines += [f"| {t} | " + " | ".join(f"{s['final'][g]:.1f}" if g in s.get("final", {}) else "-" for g in cols)
@@ -700,11 +721,14 @@ def readme_block(out: Path, name: Optional[str] = None) -> str:
     return "\n".join(lines)
 
 
-def update_marked_block(path: Path, block: str, name: Optional[str] = None) -> bool:
-    """Replace the text between the markers (:func:`markers` of ``name``) in ``path`` with ``block`` (which
-    carries the markers); False if the file has no such markers (nothing is changed then)."""
+def update_marked_block(path: Path, block: str) -> bool:
+    """Replace the marked block in ``path`` whose markers (:func:`markers`) open and close ``block`` with
+    ``block``; False if the file has no such markers (nothing is changed then)."""
     text = Path(path).read_text()
-    begin, end = markers(name)
+    lines = block.splitlines()
+    begin, end = lines[0], lines[-1]
+    if not (begin.startswith("<!-- qshaping-report:") and end.startswith("<!-- qshaping-report:")):
+        raise ValueError("a block starts and ends with its markers (see markers())")
     pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
     if not pattern.search(text):
         return False
