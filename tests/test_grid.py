@@ -208,7 +208,7 @@ def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
     assert lines[2].startswith("| `library` | 1 | 3 | 100% |")
     assert lines[3].startswith("| `local` | 2 | 3 | 25% |") and lines[3].endswith("| 25.0% | 25% | 1,200 |")
     assert lines[4] == "" and lines[5] == "- not run: openai: no API key"
-    assert lines[6] == "- `library`: our hand-written programs" and lines[7].startswith("- `local`: SmolLM2")
+    assert lines[6] == "- `library`: our hand-written programs" and lines[7].startswith("- `local`: a small instruct model")
     assert lines[8] == "" and not any("corrupt" in l for l in lines[6:8])  # only the providers in the table
     q["rows"].append({**row("openai:gpt-x", "a", 100.0, 9), "model": "gpt-x"})  # the recorded model is named
     assert _llm_table(q)[9] == "- `openai:gpt-x`: model `gpt-x`"
