@@ -236,6 +236,17 @@ def test_table_1_answers_from_a_cache_that_evaluated_every_provider_asked_for(tm
     assert [r["provider"] for r in q["rows"]] == ["corrupt:flip:library"] and q["rows"][0]["average"] == 100.0
 
 
+def test_table_1_without_a_sandbox_says_so_and_caches_nothing(tmp_path, monkeypatch):
+    """No sandbox: no provider's program is run, the table says why, and nothing is cached (the next report tries
+    again, rather than serving an empty table)."""
+    import qshaping.heuristics.sandbox as sandbox
+    from qshaping.experiments.report import llm_quality
+
+    monkeypatch.setattr(sandbox, "isolation_info", lambda: {"available": False, "problem": "no bwrap here"})
+    q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["library"])
+    assert q["rows"] == [] and q["skipped"] == ["every provider: the sandbox is unavailable (no bwrap here)"]
+    assert not (tmp_path / "llm_quality.json").exists()
+
 def test_ray_backend_runs_two_cells_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "grid"
