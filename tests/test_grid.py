@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -167,9 +168,14 @@ def test_report_renders_from_a_tiny_finished_grid_and_updates_marked_blocks(tmp_
 
     _inline(monkeypatch)
     out = tmp_path / "grid"
-    G.run_grid(tiny_preset(), out, workers=1, say=lambda s: None)
+    no_eq2 = G.Variant("no-eq2", "without Eq. 2", methods=("qshaping",), set={"shaping.policy_shaping": False})
+    G.run_grid(tiny_preset(variants=(no_eq2,)), out, workers=1, say=lambda s: None)
     paths = R.build_report(out, llm_samples=1, llm_providers=("library",), reps=100)
     md = paths["markdown"].read_text()
+    table2 = re.search(r"^\| without Eq. 2 \| (.*) \|$", md, re.M)  # steps, then the final return of 1 agent
+    assert table2 and re.fullmatch(r"\S+ / \S+; final -?[\d.]+ \(1\)", table2.group(1))
+    own = R.readme_block(out, own=True)
+    assert own.startswith(R.markers("tiny")[0]) and "Table 2 (ablations)" in own and table2.group(0) in own
     for section in ("Steps to 80% of the peak", "Improvement over the best baseline", "Aggregates across tasks",
                     "Table 1", "Table 2", "Cost of every cell", "Heuristic provenance", "claims beside ours"):
         assert section in md

@@ -474,6 +474,7 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
     # Table 2
     md += ["## Table 2: ablations", ""]
     var_rows = [r for r in rows if r["variant"] != "default"]
+    table2: list[str] = []
     if preset.variants and var_rows:
         vtasks = sorted({r["task"] for r in var_rows})
         labels = {v.name: v.label or v.name for v in preset.variants}
@@ -490,14 +491,17 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
                 if alias:
                     cells.append(f"same config as `{alias[0]['same_as'].split('/')[2]}`")
                 elif tr is not None and g in tr.hits:
-                    h = tr.hits[g]
-                    cells.append(f"{_fmt(h['first_steps'])} / {_fmt(h['sustained_steps'])}")
+                    h, cs = tr.hits[g], tr.groups[g]
+                    cells.append(f"{_fmt(h['first_steps'])} / {_fmt(h['sustained_steps'])}; final "
+                                 f"{np.mean([c.returns[-1] for c in cs]):.1f} ({len(cs)})")
                 else:
                     cells.append("not run")
             body.append([name, *cells])
-        md += ["First hit / sustained per-agent steps to the task's threshold (the paper's Table 2 counts steps to "
-               "convergence within 10^6). A variant whose configuration equals another's (e.g. without Eq. 1 "
-               "under the MetaWorld recipe, which has no Eq. 1) ran once.", ""] + _table(head, body) + [""]
+        table2 = ["First hit / sustained per-agent steps to the task's threshold (the paper's Table 2 counts steps "
+                  "to convergence within 10^6), then the final return (mean over agents, their number in "
+                  "parentheses). A variant whose configuration equals another's (e.g. without Eq. 1 under the "
+                  "MetaWorld recipe, which has no Eq. 1) ran once.", ""] + _table(head, body)
+        md += table2 + [""]
     else:
         md += ["This preset has no ablation variants (the `ablation` and `paper` presets do).", ""]
 
@@ -534,7 +538,7 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
     summary = {"preset": preset.name, "commit": commit, "counts": counts, "compare": compare,
                "methods": list(preset.methods), "tasks": summary_tasks,
                "mean_vs_best": mi.vs_best, "mean_vs_td3": mi.vs_td3, "aggregates": agg_summary,
-               "claims": claims}
+               "claims": claims, "table2": table2}
     (rdir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     outputs.update(markdown=md_path, html=write_html(md_path), summary=rdir / "summary.json")
     store.close()
@@ -666,7 +670,7 @@ def readme_block(out: Path, own: bool = False) -> str:
     """A marked block from a written report's summary.json: steps to a sustained 80% of the peak per task and
     method, where the compared method is behind, and the paper's claims. ``own`` False: the README's block (for
     README.md and docs/results.md); True: the block named after the grid's preset in docs/results.md, which also
-    has the mean final return of each task and method."""
+    has the mean final return of each task and method, and Table 2 if the preset has ablation variants."""
     summary = json.loads((Path(out) / "report" / "summary.json").read_text())
     begin, end = markers(summary["preset"] if own else None)
     compare, tasks = summary.get("compare", "qshaping"), summary["tasks"]
@@ -717,6 +721,8 @@ def readme_block(out: Path, own: bool = False) -> str:
     if lost_cost != lost:
         lines += ["", f"Counting env steps per reported agent instead (every member's steps charged), `{compare}` is "
                   "behind " + ("; ".join(lost_cost) if lost_cost else "no other method") + "."]
+    if own and summary.get("table2"):
+        lines += ["", "Table 2 (ablations): " + summary["table2"][0], *summary["table2"][1:]]
     lines += ["", *summary["claims"], end]
     return "\n".join(lines)
 
