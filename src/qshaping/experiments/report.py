@@ -123,7 +123,6 @@ def improvements(tr: TaskResult, compare: str, key: str = "first_steps") -> dict
     return out
 
 
-
 @dataclass(frozen=True)
 class MeanImprovement:
     """``compare``'s mean improvement across tasks in the paper's form (first hit, per agent, lower bounds counted
@@ -154,6 +153,7 @@ def mean_improvement(tasks: Mapping[str, TaskResult], compare: str) -> MeanImpro
     return MeanImprovement(mean("vs_best"), mean("vs_td3"), tuple(imps), averaged,
                            lost_to(lambda t: imps[t]["best"]),
                            lost_to(lambda t: "td3" if "td3" in tasks[t].hits else None))
+
 
 # ------------------------------------------------------------------------------------------------ plots
 def _plt():
