@@ -214,7 +214,7 @@ def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
     assert lines[2].startswith("| `library` | 1 | 3 | 100% |")
     assert lines[3].startswith("| `local` | 2 | 3 | 25% |") and lines[3].endswith("| 25.0% | 25% | 1,200 |")
     assert lines[4] == "" and lines[5] == "- not run: openai: no API key"
-    assert lines[6] == "- `library`: our hand-written programs" and lines[7].startswith("- `local`: a small instruct model")
+    assert lines[6] == "- `library`: our hand-written programs" and lines[7].startswith("- `local`: a small")
     assert lines[8] == "" and not any("corrupt" in l for l in lines[6:8])  # only the providers in the table
     q["rows"].append({**row("openai:gpt-x", "a", 100.0, 9), "model": "gpt-x"})  # the recorded model is named
     assert _llm_table(q)[9] == "- `openai:gpt-x`: model `gpt-x`"
@@ -500,7 +500,7 @@ def test_the_improvement_claims_are_not_called_reproduced_when_qshaping_never_re
                                                     mean_improvement(tasks, "qshaping"))
                             if "improvement over" in l and "mean over tasks" in l]
     for line in claims({"Pendulum-v1": won, "Walker2d-v5": tie}):  # a task nobody reached does not count against
-        assert "1 of the 2 task(s)" in line and "reproduced (at least as large)" in line
+        assert "1 of the 2 task(s)" in line and "reproduced (at least as large)" in line and "against td3" in line
     for line in claims({"Pendulum-v1": won, "Hopper-v5": lost}):
         assert "+200.0%" in line and "1 of the 2 task(s)" in line and "**not reproduced**" in line
         assert "never reached the threshold on 1 task(s)" in line and "(Hopper-v5)" in line

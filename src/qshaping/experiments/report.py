@@ -111,7 +111,7 @@ def improvements(tr: TaskResult, compare: str, key: str = "first_steps") -> dict
     threshold first."""
     if compare not in tr.hits:
         return {}
-    baselines = [g for g in _main_groups(tr) if g != compare and not g.startswith(compare + "[")]
+    baselines = [g for g in _main_groups(tr) if g != compare]
     reached = [g for g in baselines if tr.hits[g][key] is not None]
     best = min(reached, key=lambda g: tr.hits[g][key]) if reached else (baselines[0] if baselines else None)
     out: dict[str, Any] = {"best": best}
@@ -562,8 +562,9 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mi:
                     f"{rival} reached ({', '.join(lost)})")
         return "reproduced (at least as large)" if ours >= paper else "**not reproduced** (smaller)"
 
+    rivals = sorted({g for t in mi.tasks for g in _main_groups(tasks[t]) if g != compare})
     scope = (f"{len(mi.averaged)} of the {len(mi.tasks)} task(s) of preset `{preset.name}` with `{compare}` done "
-             "(those where it reached the threshold)")
+             f"(those where it reached the threshold), against {', '.join(rivals) or 'no baseline'}")
     rows.append([PAPER_CLAIMS[0][0], PAPER_CLAIMS[0][1], _pct(mi.vs_best), scope,
                  verdict(mi.vs_best, 16.87, mi.lost_to_best, "a baseline")])
     rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mi.vs_td3), scope,
