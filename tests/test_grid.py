@@ -492,15 +492,17 @@ def test_the_improvement_claims_are_not_called_reproduced_when_qshaping_never_re
     def h(steps):
         return {"first_steps": steps, "sustained_steps": steps, "first_cost": steps, "sustained_cost": steps}
 
-    won = TaskResult("Pendulum-v1", 20_000, {"qshaping": [], "td3": []}, hits={"qshaping": h(5_000),
-                                                                             "td3": h(15_000)})
+    won = TaskResult("Pendulum-v1", 20_000, {"qshaping": [], "td3": [], "sac": []},
+                     hits={"qshaping": h(5_000), "td3": h(15_000), "sac": h(None)})
     lost = TaskResult("Hopper-v5", 50_000, {"qshaping": [], "td3": []}, hits={"qshaping": h(None), "td3": h(40_000)})
     tie = TaskResult("Walker2d-v5", 50_000, {"qshaping": [], "td3": []}, hits={"qshaping": h(None), "td3": h(None)})
     claims = lambda tasks: [l for l in claims_table(tiny_preset(), tasks, "qshaping",  # noqa: E731
                                                     mean_improvement(tasks, "qshaping"))
                             if "improvement over" in l and "mean over tasks" in l]
-    for line in claims({"Pendulum-v1": won, "Walker2d-v5": tie}):  # a task nobody reached does not count against
-        assert "1 of the 2 task(s)" in line and "reproduced (at least as large)" in line and "against td3" in line
+    vs_best, vs_td3 = claims({"Pendulum-v1": won, "Walker2d-v5": tie})  # a task nobody reached: not against it
+    for line in (vs_best, vs_td3):
+        assert "1 of the 2 task(s)" in line and "reproduced (at least as large)" in line
+    assert "against sac, td3 |" in vs_best and "against td3 |" in vs_td3  # the baselines each mean is over
     for line in claims({"Pendulum-v1": won, "Hopper-v5": lost}):
         assert "+200.0%" in line and "1 of the 2 task(s)" in line and "**not reproduced**" in line
         assert "never reached the threshold on 1 task(s)" in line and "(Hopper-v5)" in line

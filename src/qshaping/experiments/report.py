@@ -562,12 +562,14 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mi:
                     f"{rival} reached ({', '.join(lost)})")
         return "reproduced (at least as large)" if ours >= paper else "**not reproduced** (smaller)"
 
-    rivals = sorted({g for t in mi.tasks for g in _main_groups(tasks[t]) if g != compare})
-    scope = (f"{len(mi.averaged)} of the {len(mi.tasks)} task(s) of preset `{preset.name}` with `{compare}` done "
-             f"(those where it reached the threshold), against {', '.join(rivals) or 'no baseline'}")
-    rows.append([PAPER_CLAIMS[0][0], PAPER_CLAIMS[0][1], _pct(mi.vs_best), scope,
+    def scope(rivals: Sequence[str]) -> str:
+        return (f"{len(mi.averaged)} of the {len(mi.tasks)} task(s) of preset `{preset.name}` with `{compare}` done "
+                f"(those where it reached the threshold), against {', '.join(rivals) or 'no baseline'}")
+
+    baselines = sorted({g for t in mi.tasks for g in _main_groups(tasks[t]) if g != compare})
+    rows.append([PAPER_CLAIMS[0][0], PAPER_CLAIMS[0][1], _pct(mi.vs_best), scope(baselines),
                  verdict(mi.vs_best, 16.87, mi.lost_to_best, "a baseline")])
-    rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mi.vs_td3), scope,
+    rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mi.vs_td3), scope([g for g in baselines if g == "td3"]),
                  verdict(mi.vs_td3, 55.39, mi.lost_to_td3, "TD3")])
     # peak improvement over LLM reward design
     rd = [m for m in REWARD_DESIGN if any(m in tr.groups for tr in tasks.values())]
