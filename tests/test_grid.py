@@ -253,6 +253,7 @@ def test_table_1_without_a_sandbox_says_so_and_caches_nothing(tmp_path, monkeypa
     assert q["rows"] == [] and q["skipped"] == ["every provider: the sandbox is unavailable (no bwrap here)"]
     assert not (tmp_path / "llm_quality.json").exists()
 
+
 def test_ray_backend_runs_two_cells_on_a_local_instance(tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "grid"

@@ -29,14 +29,14 @@ import numpy as np
 from qshaping.experiments.metrics import (Curve, clip_improvement, comparison_threshold, improvement, mean_curve,
                                           normalised, run_curves, steps_to_threshold)
 
-BEGIN = "<!-- qshaping-report:begin -->"
-END = "<!-- qshaping-report:end -->"
+MARK = "<!-- qshaping-report:"  # every marker starts so
+BEGIN = MARK + "begin -->"
+END = MARK + "end -->"
 
 
 def markers(name: Optional[str] = None) -> tuple[str, str]:
     """The begin and end markers of the README's results block (``name`` None) or of a preset's own block."""
-    return (BEGIN, END) if name is None else (f"<!-- qshaping-report:{name}:begin -->",
-                                              f"<!-- qshaping-report:{name}:end -->")
+    return (BEGIN, END) if name is None else (f"{MARK}{name}:begin -->", f"{MARK}{name}:end -->")
 
 
 PAPER_CLAIMS = (  # (claim, the paper's number, where in the paper)
@@ -491,9 +491,9 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
                 if alias:
                     cells.append(f"same config as `{alias[0]['same_as'].split('/')[2]}`")
                 elif tr is not None and g in tr.hits:
-                    h, cs = tr.hits[g], tr.groups[g]
+                    h, row = tr.hits[g], summary_tasks[t]
                     cells.append(f"{_fmt(h['first_steps'])} / {_fmt(h['sustained_steps'])}; final "
-                                 f"{np.mean([c.returns[-1] for c in cs]):.1f} ({len(cs)})")
+                                 f"{row['final'][g]:.1f} ({row['agents'][g]})")
                 else:
                     cells.append("not run")
             body.append([name, *cells])
@@ -736,7 +736,7 @@ def update_marked_block(path: Path, block: str) -> bool:
     text = Path(path).read_text()
     lines = block.splitlines()
     begin, end = lines[0], lines[-1]
-    if not (begin.startswith("<!-- qshaping-report:") and end.startswith("<!-- qshaping-report:")):
+    if not (begin.startswith(MARK) and end.startswith(MARK)):
         raise ValueError("a block starts and ends with its markers (see markers())")
     pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
     if not pattern.search(text):
