@@ -569,7 +569,7 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mi:
     baselines = sorted({g for t in mi.tasks for g in _main_groups(tasks[t]) if g != compare})
     rows.append([PAPER_CLAIMS[0][0], PAPER_CLAIMS[0][1], _pct(mi.vs_best), scope(baselines),
                  verdict(mi.vs_best, 16.87, mi.lost_to_best, "a baseline")])
-    rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mi.vs_td3), scope([g for g in baselines if g == "td3"]),
+    rows.append([PAPER_CLAIMS[1][0], PAPER_CLAIMS[1][1], _pct(mi.vs_td3), scope(["td3"] if "td3" in baselines else []),
                  verdict(mi.vs_td3, 55.39, mi.lost_to_td3, "TD3")])
     # peak improvement over LLM reward design
     rd = [m for m in REWARD_DESIGN if any(m in tr.groups for tr in tasks.values())]
