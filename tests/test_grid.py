@@ -172,8 +172,9 @@ def test_report_renders_from_a_tiny_finished_grid_and_updates_marked_blocks(tmp_
     G.run_grid(tiny_preset(variants=(no_eq2,)), out, workers=1, say=lambda s: None)
     paths = R.build_report(out, llm_samples=1, llm_providers=("library",), reps=100)
     md = paths["markdown"].read_text()
-    table2 = re.search(r"^\| without Eq. 2 \| (.*) \|$", md, re.M)  # steps, then the final return of 1 agent
-    assert table2 and re.fullmatch(r"\S+ / \S+; final -?[\d.]+ \(1\)", table2.group(1))
+    table2 = re.search(r"^\| without Eq. 2 \| (.*) \|$", md, re.M)  # steps, the final return of 1 agent, the terms
+    assert table2 and re.fullmatch(r"\S+ / \S+; final -?[\d.]+ \(1\); Eq. 1", table2.group(1))
+    assert re.search(r"^\| qshaping \(the preset's setting\) \| .*; Eq. 1 \+ Eq. 2 \|$", md, re.M)
     own = R.readme_block(out, own=True)
     assert own.startswith(R.markers("tiny")[0]) and "Table 2 (ablations)" in own and table2.group(0) in own
     for section in ("Steps to 80% of the peak", "Improvement over the best baseline", "Aggregates across tasks",
@@ -527,3 +528,18 @@ def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_rep
     assert "+200.0%" in llm and "1 MetaWorld task(s)" in llm and "**not reproduced** (smaller)" in llm  # Pendulum out
     lib = row(claims_table(preset, tasks, "qshaping", mi, suites, rd_rewards=["library"]))
     assert "+200.0%" in lib and "not tested as the paper made it" in lib and "reproduced (at least" not in lib
+
+
+def test_heuristic_terms_come_from_a_runs_configuration(tmp_path):
+    from qshaping.experiments.report import heuristic_terms
+
+    def run(shaping):
+        d = tmp_path / str(len(list(tmp_path.iterdir())))
+        d.mkdir()
+        (d / "config.json").write_text(json.dumps({"shaping": shaping}))
+        return d
+
+    assert heuristic_terms(run({"q_shaping": True, "policy_shaping": True})) == "Eq. 1 + Eq. 2"
+    assert heuristic_terms(run({"q_shaping": False, "policy_shaping": True})) == "Eq. 2"
+    assert heuristic_terms(run({"q_shaping": False, "policy_shaping": False})) == "no heuristic term"
+    assert heuristic_terms(tmp_path / "missing") == "?"

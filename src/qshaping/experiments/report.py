@@ -101,6 +101,17 @@ def is_main_group(group: str) -> bool:
     return not any(c in group for c in "[{@")
 
 
+def heuristic_terms(run_dir: Path) -> str:
+    """Which heuristic terms a Q-shaping run's configuration trains with: Eq. 1 (critic), Eq. 2 (actor), both or
+    none (from its ``config.json``; ``"?"`` when it has none)."""
+    try:
+        shaping = json.loads((run_dir / "config.json").read_text()).get("shaping") or {}
+    except (OSError, ValueError):
+        return "?"
+    on = [eq for eq, key in (("Eq. 1", "q_shaping"), ("Eq. 2", "policy_shaping")) if shaping.get(key, True)]
+    return " + ".join(on) if on else "no heuristic term"
+
+
 def _main_groups(tr: TaskResult) -> list[str]:
     return [g for g in tr.groups if is_main_group(g)]
 
@@ -492,14 +503,17 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
                     cells.append(f"same config as `{alias[0]['same_as'].split('/')[2]}`")
                 elif tr is not None and g in tr.hits:
                     h, row = tr.hits[g], summary_tasks[t]
+                    runs = [r for r in rows if r["task"] == t and r["grp"] == g and r["status"] == "done"]
+                    terms = "; " + heuristic_terms(Path(runs[0]["run_dir"])) if g != "td3" and runs else ""
                     cells.append(f"{_fmt(h['first_steps'])} / {_fmt(h['sustained_steps'])}; final "
-                                 f"{row['final'][g]:.1f} ({row['agents'][g]})")
+                                 f"{row['final'][g]:.1f} ({row['agents'][g]}){terms}")
                 else:
                     cells.append("not run")
             body.append([name, *cells])
         table2 = ["First hit / sustained per-agent steps to the task's threshold (the paper's Table 2 counts steps "
                   "to convergence within 10^6), then the final return (mean over agents, their number in "
-                  "parentheses). A variant whose configuration equals another's (e.g. without Eq. 1 under the "
+                  "parentheses), then the heuristic terms the cell's configuration trains with (a task family's "
+                  "recipe can switch one off, so a variant's label alone does not say it). A variant whose configuration equals another's (e.g. without Eq. 1 under the "
                   "MetaWorld recipe, which has no Eq. 1) ran once.", ""] + _table(head, body)
         md += table2 + [""]
     else:
