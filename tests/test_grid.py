@@ -528,6 +528,9 @@ def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_rep
     assert "+200.0%" in llm and "1 MetaWorld task(s)" in llm and "**not reproduced** (smaller)" in llm  # Pendulum out
     lib = row(claims_table(preset, tasks, "qshaping", mi, suites, rd_rewards=["library"]))
     assert "+200.0%" in lib and "not tested as the paper made it" in lib and "reproduced (at least" not in lib
+    # without suites both tasks count: a rival's peak near 0 rules the mean, so the median and the largest are shown
+    both = row(claims_table(preset, tasks, "qshaping", mi, rd_rewards=["openai"]))
+    assert "+45050.0%; median +45050.0%, largest +89900.0% on Pendulum-v1" in both and "2 task(s)" in both
 
 
 def test_heuristic_terms_come_from_a_runs_configuration(tmp_path):

@@ -600,10 +600,14 @@ def claims_table(preset: Any, tasks: Mapping[str, TaskResult], compare: str, mi:
         mine = float(np.max(mean_curve(tr.groups[compare])[1]))
         best = max(float(np.max(mean_curve(tr.groups[g])[1])) for g in others)
         if best > 0:
-            vals.append(100.0 * (mine / best - 1.0))
-    ours = float(np.mean(vals)) if vals else None
-    note = (" (no Eureka or Text2Reward cell is done; our reward-shaping baseline, the same heuristic as a reward "
-            "bonus, stands in)" if stand_in else "")
+            vals.append((100.0 * (mine / best - 1.0), tr.task))
+    ours = float(np.mean([v for v, _ in vals])) if vals else None
+    spread = ""
+    if len(vals) > 1:  # a mean of ratios is ruled by a task where the rival's peak is near 0: say so
+        top = max(vals)
+        spread = f"; median {_pct(float(np.median([v for v, _ in vals])))}, largest {_pct(top[0])} on {top[1]}"
+    note = spread + (" (no Eureka or Text2Reward cell is done; our reward-shaping baseline, the same heuristic as a "
+                     "reward bonus, stands in)" if stand_in else "")
     untested = not stand_in and list(rd_rewards) == ["library"]
     if untested:
         note += (" (the reward-design cells trained on our hand-written `library` reward programs, one per task, "
