@@ -513,8 +513,9 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
         table2 = ["First hit / sustained per-agent steps to the task's threshold (the paper's Table 2 counts steps "
                   "to convergence within 10^6), then the final return (mean over agents, their number in "
                   "parentheses), then the heuristic terms the cell's configuration trains with (a task family's "
-                  "recipe can switch one off, so a variant's label alone does not say it). A variant whose configuration equals another's (e.g. without Eq. 1 under the "
-                  "MetaWorld recipe, which has no Eq. 1) ran once.", ""] + _table(head, body)
+                  "recipe can switch one off, so a variant's label alone does not say it). A variant whose "
+                  "configuration equals another's (e.g. without Eq. 1 under the MetaWorld recipe, which has no "
+                  "Eq. 1) ran once.", ""] + _table(head, body)
         md += table2 + [""]
     else:
         md += ["This preset has no ablation variants (the `ablation` and `paper` presets do).", ""]
