@@ -533,16 +533,13 @@ def test_the_llm_reward_design_claim_is_measured_on_metaworld_and_not_called_rep
     assert "+45050.0%; median +45050.0%, largest +89900.0% on Pendulum-v1" in both and "2 task(s)" in both
 
 
-def test_heuristic_terms_come_from_a_runs_configuration(tmp_path):
+def test_heuristic_terms_come_from_a_cells_configuration():
     from qshaping.experiments.report import heuristic_terms
 
-    def run(shaping):
-        d = tmp_path / str(len(list(tmp_path.iterdir())))
-        d.mkdir()
-        (d / "config.json").write_text(json.dumps({"shaping": shaping}))
-        return d
+    def cell(shaping):
+        return json.dumps({"shaping": shaping})
 
-    assert heuristic_terms(run({"q_shaping": True, "policy_shaping": True})) == "Eq. 1 + Eq. 2"
-    assert heuristic_terms(run({"q_shaping": False, "policy_shaping": True})) == "Eq. 2"
-    assert heuristic_terms(run({"q_shaping": False, "policy_shaping": False})) == "no heuristic term"
-    assert heuristic_terms(tmp_path / "missing") == "?"
+    assert heuristic_terms(cell({"q_shaping": True, "policy_shaping": True})) == "Eq. 1 + Eq. 2"
+    assert heuristic_terms(cell({"q_shaping": False, "policy_shaping": True})) == "Eq. 2"
+    assert heuristic_terms(cell({"q_shaping": False, "policy_shaping": False})) == "no heuristic term"
+    assert heuristic_terms(None) == "?"

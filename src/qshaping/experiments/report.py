@@ -101,13 +101,12 @@ def is_main_group(group: str) -> bool:
     return not any(c in group for c in "[{@")
 
 
-def heuristic_terms(run_dir: Path) -> str:
-    """Which heuristic terms a Q-shaping run's configuration trains with: Eq. 1 (critic), Eq. 2 (actor), both or
-    none (from its ``config.json``; ``"?"`` when it has none)."""
-    try:
-        shaping = json.loads((run_dir / "config.json").read_text()).get("shaping") or {}
-    except (OSError, ValueError):
+def heuristic_terms(config_json: Optional[str]) -> str:
+    """Which heuristic terms a Q-shaping cell's configuration (the store's ``config_json``) trains with: Eq. 1
+    (critic), Eq. 2 (actor), both or none; ``"?"`` when the store has no configuration for it."""
+    if not config_json:
         return "?"
+    shaping = json.loads(config_json).get("shaping") or {}
     on = [eq for eq, key in (("Eq. 1", "q_shaping"), ("Eq. 2", "policy_shaping")) if shaping.get(key, True)]
     return " + ".join(on) if on else "no heuristic term"
 
@@ -504,7 +503,7 @@ def build_report(out: Path, llm_samples: int = 3, llm_table: bool = True, refres
                 elif tr is not None and g in tr.hits:
                     h, row = tr.hits[g], summary_tasks[t]
                     runs = [r for r in rows if r["task"] == t and r["grp"] == g and r["status"] == "done"]
-                    terms = "; " + heuristic_terms(Path(runs[0]["run_dir"])) if g != "td3" and runs else ""
+                    terms = "; " + heuristic_terms(runs[0]["config_json"]) if g != "td3" and runs else ""
                     cells.append(f"{_fmt(h['first_steps'])} / {_fmt(h['sustained_steps'])}; final "
                                  f"{row['final'][g]:.1f} ({row['agents'][g]}){terms}")
                 else:
