@@ -221,26 +221,51 @@ def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
     assert _llm_table(q)[9] == "- `openai:gpt-x`: model `gpt-x`"
 
 
-def test_table_1_answers_from_a_cache_that_evaluated_every_provider_asked_for(tmp_path):
-    """A cached Table 1 serves any subset of its providers (nothing reruns), with only their rows and notes; a
-    provider it lacks makes it run again."""
+def test_table_1_caches_each_provider_and_task_and_measures_only_what_is_missing(tmp_path, monkeypatch):
+    """Table 1 is cached per (provider, task): cached rows are served without running anything, a missing row is
+    measured and added, and a provider that fails part-way keeps the tasks it finished, is named in ``skipped``,
+    and on the next call runs only the task it missed (so the slow local model can be measured in parts)."""
+    import qshaping.heuristics.pipeline as pipeline
     from qshaping.experiments.report import llm_quality
+    from qshaping.heuristics.providers import ProviderError
 
-    def row(p):
-        return {"provider": p, "model": "", "task": "Pendulum-v1", "samples": 1, "checks": {}, "average": 42.0,
+    def row(p, t="Pendulum-v1"):
+        return {"provider": p, "model": "", "task": t, "samples": 1, "checks": {}, "average": 42.0,
                 "all_passed": 0.0, "usage": {}}
 
-    cache = {"tasks": ["Pendulum-v1"], "samples": 1, "providers": ["library", "local", "openai"],
-             "rows": [row("library"), row("local")], "skipped": ["openai: no API key"]}
-    (tmp_path / "llm_quality.json").write_text(json.dumps(cache))
+    cache = {"rows": [row("library"), row("local")]}
+    path = tmp_path / "llm_quality.json"
+    path.write_text(json.dumps(cache))
     q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["library"])
     assert q["providers"] == ["library"] and q["rows"] == [row("library")] and q["skipped"] == []
-    q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["library", "openai"])
-    assert [r["provider"] for r in q["rows"]] == ["library"] and q["skipped"] == ["openai: no API key"]
-    assert json.loads((tmp_path / "llm_quality.json").read_text()) == cache  # served, not rewritten
-    # a provider the cache lacks: evaluated now (the corrupt variant passes the contract by design)
-    q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["corrupt:flip:library"])
-    assert [r["provider"] for r in q["rows"]] == ["corrupt:flip:library"] and q["rows"][0]["average"] == 100.0
+    # served from the cache though the local model's packages are not installed here
+    q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["local", "library"])
+    assert q["rows"] == [row("local"), row("library")] and q["skipped"] == []
+    assert json.loads(path.read_text()) == cache  # served, not rewritten
+    # another sample count is another row: measured now (the corrupt variant passes the contract by design)
+    q = llm_quality(["Pendulum-v1"], tmp_path, samples=2, providers=["corrupt:flip:library"])
+    assert [(r["provider"], r["samples"], r["average"]) for r in q["rows"]] == [("corrupt:flip:library", 2, 100.0)]
+    assert len(json.loads(path.read_text())["rows"]) == 3  # added to the cache, nothing dropped
+
+    calls = []
+    real = pipeline.evaluate_provider
+
+    def flaky(provider, task, *a, **kw):  # the second task fails once, as a server that dies would
+        calls.append(task.id)
+        if task.id == "MountainCarContinuous-v0" and calls.count(task.id) == 1:
+            raise ProviderError("the server went away")
+        return real(provider, task, *a, **kw)
+
+    monkeypatch.setattr(pipeline, "evaluate_provider", flaky)
+    tasks = ["Pendulum-v1", "MountainCarContinuous-v0"]
+    q = llm_quality(tasks, tmp_path, samples=1, providers=["corrupt:swap:library"])
+    assert [r["task"] for r in q["rows"]] == ["Pendulum-v1"]
+    assert q["skipped"] == ["corrupt:swap:library: the server went away"]
+    q = llm_quality(tasks, tmp_path, samples=1, providers=["corrupt:swap:library", "library"])
+    assert calls == ["Pendulum-v1", "MountainCarContinuous-v0", "MountainCarContinuous-v0", "MountainCarContinuous-v0"]
+    assert [(r["provider"], r["task"]) for r in q["rows"]] == [("corrupt:swap:library", t) for t in tasks] + [
+        ("library", "Pendulum-v1"), ("library", "MountainCarContinuous-v0")] and q["skipped"] == []
+    assert q["rows"][2] == row("library")  # the cached row, not a new measurement
 
 
 def test_table_1_without_a_sandbox_says_so_and_caches_nothing(tmp_path, monkeypatch):

@@ -241,9 +241,12 @@ def plot_profiles(taus: np.ndarray, prof: Mapping[str, np.ndarray], cis: Mapping
 # --------------------------------------------------------------------------------------------- Table 1
 def llm_quality(tasks: Sequence[str], out: Path, samples: int = 3, refresh: bool = False,
                 providers: Optional[Sequence[str]] = None) -> dict[str, Any]:
-    """Table 1: ``heuristics evaluate``'s machinery for each provider on each task (cached in
-    ``out/llm_quality.json``). ``providers`` None: the library, its corrupt variants, and the local model if its
-    extras are installed; otherwise exactly those given."""
+    """Table 1: ``heuristics evaluate``'s machinery for each provider on each task. ``providers`` None: the
+    library, its corrupt variants, and the local model if its extras are installed; otherwise exactly those given.
+
+    Each (provider, task) row is cached in ``out/llm_quality.json`` as soon as it is measured, so a slow provider
+    (the local model: minutes per task) can be evaluated in parts: a later call runs only the rows still missing
+    (``refresh``: all of them). A provider that fails is reported in ``skipped`` and tried again next time."""
     from qshaping.heuristics.providers.local import local_extras_available
 
     path = out / "llm_quality.json"
@@ -252,35 +255,43 @@ def llm_quality(tasks: Sequence[str], out: Path, samples: int = 3, refresh: bool
         providers = list(LLM_PROVIDERS) + (["local"] if local_extras_available() else [])
         if "local" not in providers:
             skipped.append("local: its optional packages are not installed (docs/heuristics.md)")
-    if path.exists() and not refresh:  # a cache that evaluated every provider asked for answers for them
-        cached = json.loads(path.read_text())
-        if cached.get("tasks") == list(tasks) and cached.get("samples") == samples \
-                and set(providers) <= set(cached.get("providers", ())):
-            return {**cached, "providers": list(providers),
-                    "rows": [r for r in cached["rows"] if r["provider"] in providers],
-                    "skipped": skipped + [x for x in cached["skipped"] if x.split(": ")[0] in providers]}
-    from qshaping.heuristics.pipeline import evaluate_provider
-    from qshaping.heuristics.providers import ProviderError, parse_provider_spec
-    from qshaping.heuristics.sandbox import isolation_info
-    from qshaping.tasks import get_task
-
+    cached = {} if refresh or not path.exists() else json.loads(path.read_text())
+    rows = {(r["provider"], r["task"], r["samples"]): r for r in cached.get("rows", ())}
     result: dict[str, Any] = {"tasks": list(tasks), "samples": samples, "providers": list(providers), "rows": [],
                               "skipped": skipped}
-    info = isolation_info()
-    if not info["available"]:  # not cached: the next report tries again
-        result["skipped"].append(f"every provider: the sandbox is unavailable ({info['problem']})")
-        return result
-    for spec in providers:
-        try:
-            with parse_provider_spec(spec) as provider:
-                for t in tasks:
-                    r = evaluate_provider(provider, get_task(t), samples, n_states=128)
-                    result["rows"].append({k: r[k] for k in ("provider", "model", "task", "samples", "checks",
-                                                              "average", "all_passed", "usage")})
-        except ProviderError as e:
-            result["skipped"].append(f"{spec}: {e}")
-    path.write_text(json.dumps(result, indent=2) + "\n")
+    missing = {p: [t for t in tasks if (p, t, samples) not in rows] for p in providers}
+    if any(missing.values()):
+        from qshaping.heuristics.sandbox import isolation_info
+
+        info = isolation_info()
+        if not info["available"]:  # nothing new is measured or cached; the next report tries again
+            skipped.append(f"every provider: the sandbox is unavailable ({info['problem']})")
+            missing = {}
+    for spec, todo in missing.items():
+        if todo:
+            _measure_llm_quality(spec, todo, samples, rows, path, skipped)
+    result["rows"] = [rows[p, t, samples] for p in providers for t in tasks if (p, t, samples) in rows]
     return result
+
+
+def _measure_llm_quality(spec: str, tasks: Sequence[str], samples: int, rows: dict, path: Path,
+                         skipped: list[str]) -> None:
+    """Evaluate provider ``spec`` on ``tasks`` into ``rows``, rewriting the cache at ``path`` after each task."""
+    from qshaping.heuristics.pipeline import evaluate_provider
+    from qshaping.heuristics.providers import ProviderError, parse_provider_spec
+    from qshaping.tasks import get_task
+
+    try:
+        with parse_provider_spec(spec) as provider:
+            for t in tasks:
+                r = evaluate_provider(provider, get_task(t), samples, n_states=128)
+                rows[spec, t, samples] = {k: r[k] for k in ("provider", "model", "task", "samples", "checks", "average",
+                                                   "all_passed", "usage")}
+                tmp = path.with_suffix(".json.tmp")
+                tmp.write_text(json.dumps({"rows": list(rows.values())}, indent=2) + "\n")
+                tmp.replace(path)  # a kill between tasks loses at most the task being measured
+    except ProviderError as e:
+        skipped.append(f"{spec}: {e}")
 
 
 def _llm_table(q: Mapping[str, Any]) -> list[str]:
