@@ -223,8 +223,9 @@ def test_table_1_averages_each_provider_over_tasks_and_ends_before_its_notes():
 
 def test_table_1_caches_each_provider_and_task_and_measures_only_what_is_missing(tmp_path, monkeypatch):
     """Table 1 is cached per (provider, task): cached rows are served without running anything, a missing row is
-    measured and added, and a provider that fails part-way keeps the tasks it finished, is named in ``skipped``,
-    and on the next call runs only the task it missed (so the slow local model can be measured in parts)."""
+    measured and added, and a provider that fails on one task is named with it in ``skipped``, goes on with the
+    other tasks, and on the next call runs only the task it missed (so the slow local model can be measured in
+    parts)."""
     import qshaping.heuristics.pipeline as pipeline
     from qshaping.experiments.report import llm_quality
     from qshaping.heuristics.providers import ProviderError
@@ -247,23 +248,25 @@ def test_table_1_caches_each_provider_and_task_and_measures_only_what_is_missing
     assert [(r["provider"], r["samples"], r["average"]) for r in q["rows"]] == [("corrupt:flip:library", 2, 100.0)]
     assert len(json.loads(path.read_text())["rows"]) == 3  # added to the cache, nothing dropped
 
-    calls = []
+    calls, failed = [], []
     real = pipeline.evaluate_provider
 
-    def flaky(provider, task, *a, **kw):  # the second task fails once, as a server that dies would
+    def flaky(provider, task, *a, **kw):  # the second task fails once, as a prompt over a context limit would
         calls.append(task.id)
-        if task.id == "MountainCarContinuous-v0" and calls.count(task.id) == 1:
-            raise ProviderError("the server went away")
+        if task.id == "MountainCarContinuous-v0" and not failed:
+            failed.append(task.id)
+            raise ProviderError("the prompt is too long")
         return real(provider, task, *a, **kw)
 
     monkeypatch.setattr(pipeline, "evaluate_provider", flaky)
-    tasks = ["Pendulum-v1", "MountainCarContinuous-v0"]
+    tasks = ["Pendulum-v1", "MountainCarContinuous-v0", "InvertedPendulum-v5"]
     q = llm_quality(tasks, tmp_path, samples=1, providers=["corrupt:swap:library"])
-    assert [r["task"] for r in q["rows"]] == ["Pendulum-v1"]
-    assert q["skipped"] == ["corrupt:swap:library: the server went away"]
-    q = llm_quality(tasks, tmp_path, samples=1, providers=["corrupt:swap:library", "library"])
-    assert calls == ["Pendulum-v1", "MountainCarContinuous-v0", "MountainCarContinuous-v0", "MountainCarContinuous-v0"]
-    assert [(r["provider"], r["task"]) for r in q["rows"]] == [("corrupt:swap:library", t) for t in tasks] + [
+    assert [r["task"] for r in q["rows"]] == ["Pendulum-v1", "InvertedPendulum-v5"]  # the third task still ran
+    assert q["skipped"] == ["corrupt:swap:library on MountainCarContinuous-v0: the prompt is too long"]
+    del calls[:]
+    q = llm_quality(tasks[:2], tmp_path, samples=1, providers=["corrupt:swap:library", "library"])
+    assert calls == ["MountainCarContinuous-v0", "MountainCarContinuous-v0"]  # only the rows not yet cached
+    assert [(r["provider"], r["task"]) for r in q["rows"]] == [("corrupt:swap:library", t) for t in tasks[:2]] + [
         ("library", "Pendulum-v1"), ("library", "MountainCarContinuous-v0")] and q["skipped"] == []
     assert q["rows"][2] == row("library")  # the cached row, not a new measurement
 

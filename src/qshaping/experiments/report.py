@@ -246,7 +246,8 @@ def llm_quality(tasks: Sequence[str], out: Path, samples: int = 3, refresh: bool
 
     Each (provider, task) row is cached in ``out/llm_quality.json`` as soon as it is measured, so a slow provider
     (the local model: minutes per task) can be evaluated in parts: a later call runs only the rows still missing
-    (``refresh``: all of them). A provider that fails is reported in ``skipped`` and tried again next time."""
+    (``refresh``: all of them). A provider that cannot start, or fails on a task, is reported in ``skipped`` (by
+    provider, or by provider and task) and tried again next time."""
     from qshaping.heuristics.providers.local import local_extras_available
 
     path = out / "llm_quality.json"
@@ -284,9 +285,13 @@ def _measure_llm_quality(spec: str, tasks: Sequence[str], samples: int, rows: di
     try:
         with parse_provider_spec(spec) as provider:
             for t in tasks:
-                r = evaluate_provider(provider, get_task(t), samples, n_states=128)
-                rows[spec, t, samples] = {k: r[k] for k in ("provider", "model", "task", "samples", "checks", "average",
-                                                   "all_passed", "usage")}
+                try:
+                    r = evaluate_provider(provider, get_task(t), samples, n_states=128)
+                except ProviderError as e:  # e.g. a prompt longer than the model's context: the other tasks go on
+                    skipped.append(f"{spec} on {t}: {e}")
+                    continue
+                rows[spec, t, samples] = {k: r[k] for k in ("provider", "model", "task", "samples", "checks",
+                                                            "average", "all_passed", "usage")}
                 tmp = path.with_suffix(".json.tmp")
                 tmp.write_text(json.dumps({"rows": list(rows.values())}, indent=2) + "\n")
                 tmp.replace(path)  # a kill between tasks loses at most the task being measured
