@@ -239,7 +239,7 @@ def test_table_1_caches_each_provider_and_task_and_measures_only_what_is_missing
     path.write_text(json.dumps(cache))
     q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["library"])
     assert q["providers"] == ["library"] and q["rows"] == [row("library")] and q["skipped"] == []
-    # served from the cache though the local model's packages are not installed here
+    # served from the cache, whether or not the local model's packages are installed
     q = llm_quality(["Pendulum-v1"], tmp_path, samples=1, providers=["local", "library"])
     assert q["rows"] == [row("local"), row("library")] and q["skipped"] == []
     assert json.loads(path.read_text()) == cache  # served, not rewritten
@@ -251,18 +251,18 @@ def test_table_1_caches_each_provider_and_task_and_measures_only_what_is_missing
     calls, failed = [], []
     real = pipeline.evaluate_provider
 
-    def flaky(provider, task, *a, **kw):  # the second task fails once, as a prompt over a context limit would
+    def flaky(provider, task, *a, **kw):  # the second task fails on its first try (a dropped connection, say)
         calls.append(task.id)
         if task.id == "MountainCarContinuous-v0" and not failed:
             failed.append(task.id)
-            raise ProviderError("the prompt is too long")
+            raise ProviderError("the server went away")
         return real(provider, task, *a, **kw)
 
     monkeypatch.setattr(pipeline, "evaluate_provider", flaky)
     tasks = ["Pendulum-v1", "MountainCarContinuous-v0", "InvertedPendulum-v5"]
     q = llm_quality(tasks, tmp_path, samples=1, providers=["corrupt:swap:library"])
     assert [r["task"] for r in q["rows"]] == ["Pendulum-v1", "InvertedPendulum-v5"]  # the third task still ran
-    assert q["skipped"] == ["corrupt:swap:library on MountainCarContinuous-v0: the prompt is too long"]
+    assert q["skipped"] == ["corrupt:swap:library on MountainCarContinuous-v0: the server went away"]
     del calls[:]
     q = llm_quality(tasks[:2], tmp_path, samples=1, providers=["corrupt:swap:library", "library"])
     assert calls == ["MountainCarContinuous-v0", "MountainCarContinuous-v0"]  # only the rows not yet cached

@@ -258,8 +258,6 @@ def llm_quality(tasks: Sequence[str], out: Path, samples: int = 3, refresh: bool
             skipped.append("local: its optional packages are not installed (docs/heuristics.md)")
     cached = {} if refresh or not path.exists() else json.loads(path.read_text())
     rows = {(r["provider"], r["task"], r["samples"]): r for r in cached.get("rows", ())}
-    result: dict[str, Any] = {"tasks": list(tasks), "samples": samples, "providers": list(providers), "rows": [],
-                              "skipped": skipped}
     missing = {p: [t for t in tasks if (p, t, samples) not in rows] for p in providers}
     if any(missing.values()):
         from qshaping.heuristics.sandbox import isolation_info
@@ -271,8 +269,8 @@ def llm_quality(tasks: Sequence[str], out: Path, samples: int = 3, refresh: bool
     for spec, todo in missing.items():
         if todo:
             _measure_llm_quality(spec, todo, samples, rows, path, skipped)
-    result["rows"] = [rows[p, t, samples] for p in providers for t in tasks if (p, t, samples) in rows]
-    return result
+    return {"tasks": list(tasks), "samples": samples, "providers": list(providers), "skipped": skipped,
+            "rows": [rows[p, t, samples] for p in providers for t in tasks if (p, t, samples) in rows]}
 
 
 def _measure_llm_quality(spec: str, tasks: Sequence[str], samples: int, rows: dict, path: Path,
