@@ -544,6 +544,11 @@ def test_local_smollm2_provider(tmp_path):
     with LocalLlamaProvider(max_tokens=24, cache_dir=tmp_path / "cache") as again:
         cached = again.generate(tiny)[0]
         assert cached.cached and cached.reply == gen.reply and not again.running
+    long = Prompt(system="You write Python.", user="word " * 400, task_id="long")
+    with LocalLlamaProvider(n_ctx=128, max_tokens=8, use_cache=False) as small:
+        with pytest.raises(ProviderError, match=r"local llama.cpp server \(.*128-token context\) rejected") as info:
+            small.generate(long)
+    assert "127.0.0.1" not in str(info.value) and "longer than the model's context" in str(info.value)
 
 
 def test_the_cache_tells_two_servers_that_serve_one_model_name_apart(prompt, tmp_path):

@@ -122,6 +122,10 @@ class LocalLlamaProvider(OpenAIProvider):
             self._start_server()
         return super()._client()
 
+    def _where(self) -> str:
+        """The model and its context, not the server's port (the OS picks a new one each start)."""
+        return f"the local llama.cpp server ({self.gguf.name}, {self.n_ctx}-token context)"
+
     def describe(self) -> dict[str, Any]:
         """The OpenAI-provider description plus the model file and server settings."""
         return {**super().describe(), "gguf": str(self.gguf), "n_ctx": self.n_ctx, "threads": self.threads,

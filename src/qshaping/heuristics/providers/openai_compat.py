@@ -151,11 +151,15 @@ class OpenAIProvider(Provider):
             finally:
                 self._client_obj = None
 
+    def _where(self) -> str:
+        """The endpoint as error messages name it."""
+        return f"the server at {self.url}"
+
     def _error(self, exc: Exception) -> ProviderError:
         """A :class:`ProviderError` that says what to fix, for an ``openai`` exception."""
         import openai
 
-        where = f"the server at {self.url}"
+        where = self._where()
         detail = getattr(exc, "message", None) or str(exc)
         if isinstance(exc, openai.AuthenticationError):
             return ProviderError(f"{where} rejected the API key (401: {detail}): set OPENAI_API_KEY or pass "
@@ -210,7 +214,7 @@ class OpenAIProvider(Provider):
         self._calls += 1
         choices = list(getattr(response, "choices", None) or [])
         if not choices:
-            raise ProviderError(f"the server at {self.url} returned no choices for model {self.model!r}")
+            raise ProviderError(f"{self._where()} returned no choices for model {self.model!r}")
         usage = usage_dict(getattr(response, "usage", None))
         return [_Reply(content=(c.message.content if c.message is not None else None) or "",
                        finish_reason=getattr(c, "finish_reason", None),
