@@ -66,6 +66,7 @@ class FakeLLM:
         self.delay = 0.0
         self.honour_n = True
         self.reject_n = False
+        self.error_message = "Incorrect API key provided"
         fake = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -100,7 +101,7 @@ class FakeLLM:
         if path != "/v1/chat/completions":
             return 404, {"error": {"message": f"no route {path}"}}
         if self.status != 200:
-            return self.status, {"error": {"message": "Incorrect API key provided", "type": "invalid_request_error"}}
+            return self.status, {"error": {"message": self.error_message, "type": "invalid_request_error"}}
         n = int(body.get("n", 1))
         if n > 1 and self.reject_n:
             return 400, {"error": {"message": "Field 'n': Value must be between 1 <= value <= 1"}}
@@ -286,6 +287,19 @@ def test_401_is_a_clear_provider_error(llm, prompt, tmp_path):
     llm.status = 401
     with pytest.raises(ProviderError, match="rejected the API key.*OPENAI_API_KEY"):
         openai_provider(llm, tmp_path / "cache").generate(prompt)
+
+
+def test_a_prompt_over_the_context_is_named_with_its_size(llm, prompt, tmp_path):
+    llm.status, llm.error_message = 400, "the request exceeds the available context size (8192 tokens)"
+    with pytest.raises(ProviderError, match=r"rejected the request \(400: .*context size") as info:
+        openai_provider(llm, tmp_path / "cache").generate(prompt)
+    size = len(prompt.system) + len(prompt.user)
+    assert f"the prompt ({size:,} characters) may be longer than the model's context" in str(info.value)
+    assert "--max-config-chars" in str(info.value)
+    llm.error_message = "Field 'temperature' must be <= 2"  # another 400: no context hint
+    with pytest.raises(ProviderError, match="rejected the request") as info:
+        openai_provider(llm, tmp_path / "cache2").generate(prompt)
+    assert "context" not in str(info.value)
 
 
 def test_timeout_is_a_clear_provider_error(llm, prompt, tmp_path):

@@ -155,8 +155,9 @@ class OpenAIProvider(Provider):
         """The endpoint as error messages name it."""
         return f"the server at {self.url}"
 
-    def _error(self, exc: Exception) -> ProviderError:
-        """A :class:`ProviderError` that says what to fix, for an ``openai`` exception."""
+    def _error(self, exc: Exception, prompt_chars: Optional[int] = None) -> ProviderError:
+        """A :class:`ProviderError` that says what to fix, for an ``openai`` exception (``prompt_chars``: the
+        length of the messages sent, named when the server says the prompt does not fit its context)."""
         import openai
 
         where = self._where()
@@ -182,8 +183,10 @@ class OpenAIProvider(Provider):
         if isinstance(exc, openai.BadRequestError):
             hint = ""
             if any(w in detail.lower() for w in ("context", "too long", "exceed", "n_ctx")):
-                hint = ("; the prompt may be longer than the model's context: lower --max-config-chars or use a "
-                        "model with a longer context")
+                size = f" ({prompt_chars:,} characters)" if prompt_chars else ""
+                hint = (f"; the prompt{size} may be longer than the model's context: use a model with a longer "
+                        f"context, or shorten the prompt (--max-config-chars trims the configuration file in it; "
+                        f"`qshaping heuristics prompt --task ...` prints it)")
             return ProviderError(f"{where} rejected the request (400: {detail}){hint}")
         if isinstance(exc, openai.APIStatusError):
             return ProviderError(f"{where} answered {exc.status_code}: {detail}")
@@ -207,7 +210,7 @@ class OpenAIProvider(Provider):
         except openai.BadRequestError as exc:
             if n > 1:
                 raise _NRejected() from exc
-            raise self._error(exc) from None
+            raise self._error(exc, sum(len(m["content"]) for m in messages)) from None
         except openai.OpenAIError as exc:
             raise self._error(exc) from None
         latency = time.monotonic() - start
