@@ -185,8 +185,8 @@ class OpenAIProvider(Provider):
             if any(w in detail.lower() for w in ("context", "too long", "exceed", "n_ctx")):
                 size = f" ({prompt_chars:,} characters)" if prompt_chars else ""
                 hint = (f"; the prompt{size} may be longer than the model's context: use a model with a longer "
-                        f"context, or shorten the prompt (--max-config-chars trims the configuration file in it; "
-                        f"`qshaping heuristics prompt --task ...` prints it)")
+                        "context, or shorten the prompt (--max-config-chars trims the configuration file in it; "
+                        "`qshaping heuristics prompt --task ...` prints it)")
             return ProviderError(f"{where} rejected the request (400: {detail}){hint}")
         if isinstance(exc, openai.APIStatusError):
             return ProviderError(f"{where} answered {exc.status_code}: {detail}")
