@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -15,7 +16,7 @@ import pytest
 from conftest import crash_training, tiny_config
 
 from qshaping import cli
-from qshaping.run import RunError, Trainer, read_metrics, run_complete
+from qshaping.run import RunError, Trainer, git_output, read_metrics, run_complete
 
 DETERMINISTIC = ("step", "total_env_steps", "member", "return_mean", "return_std", "length_mean",
                  "train_episodes", "train_return_mean", "critic_loss", "actor_loss")
@@ -143,6 +144,25 @@ def test_run_folder_contents(tmp_path):
     prov = json.loads((r / "provenance.json").read_text())
     assert prov["seed"] == 3 and prov["versions"]["torch"]
     assert any((r / "tb").iterdir())
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_provenance_git_queries_never_rewrite_the_index(tmp_path):
+    # a plain `git status` refreshes a stale index under .git/index.lock; killed at its timeout on a busy
+    # machine, it left that lock behind and blocked the user's next commit
+    repo = tmp_path / "repo"
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    (repo / "f.txt").write_text("x")
+    subprocess.run(["git", "-C", str(repo), "add", "f.txt"], check=True)
+    subprocess.run(["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c"],
+                   check=True)
+    index = repo / ".git" / "index"
+    before = index.read_bytes()
+    os.utime(repo / "f.txt", (1e9, 1e9))  # new stat, same content: what makes a plain status rewrite the index
+    assert git_output(repo, "status", "--porcelain") == ""
+    assert index.read_bytes() == before
+    assert git_output(repo, "rev-parse", "HEAD") is not None
+    assert git_output(tmp_path, "rev-parse", "HEAD") is None  # not a repository: None, not an exception
 
 
 def test_ddpg_runs_on_the_same_backbone(tmp_path):

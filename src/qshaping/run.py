@@ -135,16 +135,25 @@ def run_device(cfg: RunConfig) -> torch.device:
         raise RunError(str(e)) from None
 
 
+def git_output(repo: Path, *args: str, timeout: float = 5.0) -> Optional[str]:
+    """``git -C repo args`` stdout, or None where git is missing, fails or runs past ``timeout``.
+
+    It never takes git's optional locks (``--no-optional-locks``): ``git status`` would otherwise refresh
+    the index under ``.git/index.lock``, and a status killed at the timeout (a busy machine, a large
+    untracked results folder) would leave that lock behind and block the user's next commit.
+    """
+    try:
+        out = subprocess.run(["git", "--no-optional-locks", "-C", str(repo), *args], capture_output=True,
+                             text=True, timeout=timeout)
+        return out.stdout.strip() if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
 def provenance(cfg: RunConfig, argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
     """Where a run came from: git commit of this source tree, package versions, host, seed, command line."""
     src = Path(__file__).resolve().parent
-
-    def git(*args: str) -> Optional[str]:
-        try:
-            out = subprocess.run(["git", "-C", str(src), *args], capture_output=True, text=True, timeout=5)
-            return out.stdout.strip() if out.returncode == 0 else None
-        except (OSError, subprocess.SubprocessError):
-            return None
+    git = lambda *args: git_output(src, *args)  # noqa: E731
 
     versions = {}
     for pkg in ("qshaping", "torch", "numpy", "gymnasium", "mujoco", "metaworld", "PyFlyt", "stable-baselines3",
