@@ -153,7 +153,6 @@ def git_output(repo: Path, *args: str, timeout: float = 5.0) -> Optional[str]:
 def provenance(cfg: RunConfig, argv: Optional[Sequence[str]] = None) -> dict[str, Any]:
     """Where a run came from: git commit of this source tree, package versions, host, seed, command line."""
     src = Path(__file__).resolve().parent
-    git = lambda *args: git_output(src, *args)  # noqa: E731
 
     versions = {}
     for pkg in ("qshaping", "torch", "numpy", "gymnasium", "mujoco", "metaworld", "PyFlyt", "stable-baselines3",
@@ -162,8 +161,9 @@ def provenance(cfg: RunConfig, argv: Optional[Sequence[str]] = None) -> dict[str
             versions[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             versions[pkg] = None
-    status = git("status", "--porcelain")
-    return {"git_commit": git("rev-parse", "HEAD"), "git_dirty": bool(status) if status is not None else None,
+    status = git_output(src, "status", "--porcelain")
+    return {"git_commit": git_output(src, "rev-parse", "HEAD"),
+            "git_dirty": bool(status) if status is not None else None,
             "versions": versions, "python": sys.version.split()[0], "platform": platform.platform(),
             "host": socket.gethostname(), "torch_threads": torch.get_num_threads(), "seed": cfg.seed,
             **describe(run_device(cfg)),
